@@ -13,6 +13,9 @@ import math
 from dataclasses import asdict, dataclass, field, replace
 
 SCHEMA_VERSION = 1
+#: Part of every model hash: bump it whenever app/sim/build.py changes the physics built from the same data,
+#: so cached envelopes and trained brains of the old physics are recognised as stale.
+PHYSICS_VERSION = "jaw-physics-1"
 
 #: The 24 muscles in action order. Fixed forever: a removed muscle keeps its slot.
 MUSCLE_NAMES: tuple[str, ...] = (
@@ -174,9 +177,7 @@ class Subject:
     jaw: MassProperties
     capsule_slack_mm: float = 7.5
     capsule_stiffness_n_per_mm: float = 2.45
-    meshes: dict[str, str] = field(
-        default_factory=dict
-    )  # body -> mesh identity ("procedural:v1", "sha256:…")
+    meshes: dict[str, str] = field(default_factory=dict)  # body -> mesh identity ("procedural:v1", "sha256:…")
     schema_version: int = SCHEMA_VERSION
 
     # -- lookups -------------------------------------------------------------------------------------------
@@ -233,17 +234,17 @@ class Subject:
         return json.dumps(self.to_dict(), sort_keys=True, indent=indent)
 
     def model_hash(self) -> str:
-        """sha256 of the canonical JSON: the model's identity, recorded with every result."""
-        canonical = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        """sha256 of the canonical JSON (+ PHYSICS_VERSION): the model's identity, recorded with every result."""
+        canonical = json.dumps(
+            {"physics_version": PHYSICS_VERSION, "subject": self.to_dict()}, sort_keys=True, separators=(",", ":")
+        )
         return hashlib.sha256(canonical.encode()).hexdigest()
 
     @classmethod
     def from_dict(cls, d: dict) -> Subject:
         try:
             if d.get("schema_version", SCHEMA_VERSION) != SCHEMA_VERSION:
-                raise SubjectError(
-                    f"schema_version: expected {SCHEMA_VERSION}, got {d.get('schema_version')}"
-                )
+                raise SubjectError(f"schema_version: expected {SCHEMA_VERSION}, got {d.get('schema_version')}")
             muscles = tuple(
                 Muscle(
                     name=str(m["name"]),
@@ -272,9 +273,7 @@ class Subject:
                 drop_coefficients_mm=tuple(float(v) for v in g["drop_coefficients_mm"]),
                 travel_mm=float(g["travel_mm"]),
                 lateral_limit_mm=float(g["lateral_limit_mm"]),
-                posterior_wall_offset_mm=_vec3(
-                    g["posterior_wall_offset_mm"], "guide.posterior_wall_offset_mm"
-                ),
+                posterior_wall_offset_mm=_vec3(g["posterior_wall_offset_mm"], "guide.posterior_wall_offset_mm"),
                 posterior_wall_normal=_vec3(g["posterior_wall_normal"], "guide.posterior_wall_normal"),
             )
             j = d["jaw"]
@@ -291,12 +290,8 @@ class Subject:
                 condyle_right_mm=_vec3(d["condyle_right_mm"], "condyle_right_mm"),
                 guide=guide,
                 incisor_mm=_vec3(d["incisor_mm"], "incisor_mm"),
-                lower_contacts_mm={
-                    k: _vec3(v, f"lower_contacts_mm.{k}") for k, v in d["lower_contacts_mm"].items()
-                },
-                upper_incisor_edge_offset_mm=_vec3(
-                    d["upper_incisor_edge_offset_mm"], "upper_incisor_edge_offset_mm"
-                ),
+                lower_contacts_mm={k: _vec3(v, f"lower_contacts_mm.{k}") for k, v in d["lower_contacts_mm"].items()},
+                upper_incisor_edge_offset_mm=_vec3(d["upper_incisor_edge_offset_mm"], "upper_incisor_edge_offset_mm"),
                 upper_incisor_thickness_mm=float(d["upper_incisor_thickness_mm"]),
                 jaw=jaw,
                 capsule_slack_mm=float(d.get("capsule_slack_mm", 7.5)),
@@ -320,9 +315,7 @@ class Subject:
         """Raise SubjectError naming the first field that is wrong."""
         names = tuple(m.name for m in self.muscles)
         if names != MUSCLE_NAMES:
-            raise SubjectError(
-                f"muscles: expected the 24 muscles in action order {MUSCLE_NAMES}, got {names}"
-            )
+            raise SubjectError(f"muscles: expected the 24 muscles in action order {MUSCLE_NAMES}, got {names}")
         for m in self.muscles:
             for end, body in (("origin_body", m.origin_body), ("insertion_body", m.insertion_body)):
                 if body not in BODIES:
@@ -339,9 +332,7 @@ class Subject:
                 raise SubjectError(f"muscles.{m.name}.max_over_opt_length: must lie in (1, 3)")
             length = m.length_mm()
             if not 2.0 <= length <= 250.0:
-                raise SubjectError(
-                    f"muscles.{m.name}: length {length:.2f} mm at the closed pose is outside 2–250 mm"
-                )
+                raise SubjectError(f"muscles.{m.name}: length {length:.2f} mm at the closed pose is outside 2–250 mm")
         if self.jaw.mass_kg <= 0 or not math.isfinite(self.jaw.mass_kg):
             raise SubjectError("jaw.mass_kg: must be a positive number of kilograms")
         ixx, iyy, izz = self.jaw.inertia_kg_mm2[:3]

@@ -71,24 +71,14 @@ from gymnasium.vector.utils import batch_space
 
 from app.sim.anatomy import BILATERAL_PAIRS, MUSCLE_NAMES, Subject
 from app.sim.build import TIMESTEP_S, JawPhysics
+from app.sim.envelope import ENDPOINTS
+from app.sim.reference import PAPER_ENVELOPE_DISPLACEMENTS_MM
 
 ENV_ID = "Posselt/JawReach-v0"
 
-#: The eight Posselt end points, in the order used for sampling.
-ENDPOINT_NAMES: tuple[str, ...] = ("ICP", "E", "PR", "LL", "RL", "RCP", "R", "MO")
-
-#: Displacements from ICP (subject frame, mm) of the end points reported by Abdi et al. 2020 for the reference
-#: jaw; a stand-in where no envelope has been computed (tests, benchmarks). Add the subject's incisor at ICP.
-PAPER_ENDPOINT_DISPLACEMENTS_MM: dict[str, tuple[float, float, float]] = {
-    "ICP": (0.0, 0.0, 0.0),
-    "MO": (0.86, 8.23, -34.27),
-    "R": (1.36, 7.26, -13.85),
-    "RL": (-12.55, -2.37, -6.34),
-    "LL": (13.62, -3.06, -4.14),
-    "RCP": (0.31, 2.51, -1.24),
-    "E": (-0.60, -2.14, -5.02),
-    "PR": (-1.24, -9.98, -0.58),
-}
+#: The eight Posselt end points, in the order used for sampling; the paper's values are the reference data's.
+ENDPOINT_NAMES = ENDPOINTS
+PAPER_ENDPOINT_DISPLACEMENTS_MM = PAPER_ENVELOPE_DISPLACEMENTS_MM
 
 N_MUSCLES = len(MUSCLE_NAMES)
 OBSERVATION_SIZE = 3 + 3 + 3 + N_MUSCLES
@@ -106,9 +96,9 @@ POSITION_BOUND_MM = 200.0
 VELOCITY_BOUND_MM_S = 1e5
 
 #: Per-entry factor of `scaled_observation`: position /10, velocity /100, target /10, excitations as they are.
-OBSERVATION_SCALE = np.concatenate(
-    [np.full(3, 0.1), np.full(3, 0.01), np.full(3, 0.1), np.ones(N_MUSCLES)]
-).astype(np.float32)
+OBSERVATION_SCALE = np.concatenate([np.full(3, 0.1), np.full(3, 0.01), np.full(3, 0.1), np.ones(N_MUSCLES)]).astype(
+    np.float32
+)
 
 _RIGHT = np.array([r for r, _ in BILATERAL_PAIRS])
 _LEFT = np.array([lft for _, lft in BILATERAL_PAIRS])
@@ -183,9 +173,7 @@ def endpoint_array_mm(endpoints_mm: Mapping[str, Any]) -> np.ndarray:
     for i, name in enumerate(ENDPOINT_NAMES):
         p = np.asarray(endpoints_mm[name], dtype=np.float64)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
-            raise EnvError(
-                f"endpoints_mm[{name!r}]: expected finite [x, y, z] in mm, got {endpoints_mm[name]!r}"
-            )
+            raise EnvError(f"endpoints_mm[{name!r}]: expected finite [x, y, z] in mm, got {endpoints_mm[name]!r}")
         out[i] = p
     return out
 
@@ -275,9 +263,7 @@ class JawReachEnv(gymnasium.Env):
         self._model, self._data = self.physics.model, self.physics.data
         self._icp_mm = np.array(subject.incisor_mm, dtype=np.float64)
 
-        self.action_space = spaces.Box(
-            -MAX_EXCITATION_CHANGE, MAX_EXCITATION_CHANGE, (N_MUSCLES,), np.float32
-        )
+        self.action_space = spaces.Box(-MAX_EXCITATION_CHANGE, MAX_EXCITATION_CHANGE, (N_MUSCLES,), np.float32)
         high = np.concatenate(
             [
                 np.full(3, POSITION_BOUND_MM),
@@ -480,9 +466,7 @@ class JawReachVectorEnv(VectorEnv):
         if targets is not None:
             targets = np.broadcast_to(np.asarray(targets, dtype=np.float64), (n, 3))
         if options:
-            raise EnvError(
-                f"options: unknown key(s) {', '.join(map(repr, options))}; known: 'target_mm', 'reset_mask'"
-            )
+            raise EnvError(f"options: unknown key(s) {', '.join(map(repr, options))}; known: 'target_mm', 'reset_mask'")
         for i in np.flatnonzero(mask):
             env_options = None if targets is None else {"target_mm": targets[i]}
             obs, info = self.envs[i].reset(seed=seeds[i], options=env_options)

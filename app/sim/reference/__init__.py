@@ -14,6 +14,19 @@ from app.sim.anatomy import Capsule, Guide, MassProperties, Muscle, Subject
 
 REFERENCE_NAME = "reference"
 
+#: The paper model's envelope of motion (Abdi et al. 2020): mid-incisal displacement from ICP, mm, subject frame.
+#: A stand-in where no envelope has been computed, and the figures our envelope is compared with.
+PAPER_ENVELOPE_DISPLACEMENTS_MM: dict[str, tuple[float, float, float]] = {
+    "ICP": (0.0, 0.0, 0.0),
+    "E": (-0.60, -2.14, -5.02),
+    "PR": (-1.24, -9.98, -0.58),
+    "LL": (13.62, -3.06, -4.14),
+    "RL": (-12.55, -2.37, -6.34),
+    "RCP": (0.31, 2.51, -1.24),
+    "R": (1.36, 7.26, -13.85),
+    "MO": (0.86, 8.23, -34.27),
+}
+
 
 def _read(name: str) -> str:
     return resources.files(__package__).joinpath(name).read_text()

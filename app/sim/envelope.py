@@ -1,0 +1,353 @@
+"""The 3D envelope of motion of the mid-incisal point, found the way the paper's dentist did, but automatically.
+
+For each Posselt end point (ICP, E, PR, LL, RL, RCP, R, MO) an objective over the 24 static excitations is
+maximised by a multi-start cross-entropy search; each candidate pattern is simulated from ICP to equilibrium
+(`mujoco.rollout`, both cores) along a fixed path (see POSITION_S). Then boundary points in many
+directions are searched, seeded with the best
+pattern seen so far in that direction. The hull of end points + boundary points is the envelope.
+
+Objectives (incisor displacement d from ICP in mm, x left, y posterior, z superior):
+- ICP: stay at ICP (−|d|); E: the upper incisor's edge itself (a ridge no static pattern holds; the search
+  reports how close one gets, −|d − edge|);
+- MO: the largest vertical drop (−d_z), R: the same with both condyles still at the top of their guides
+  (anterior travel ≤ 0.5 mm), both measured as vertical drop, as a surgeon measures opening;
+- PR: most anterior (−d_y); RCP: most posterior (+d_y); LL / RL: most left / right (±d_x), all three preferring
+  the higher of equally good points (the dentist keeps the teeth together);
+- lateral drift |d_x| is penalised wherever an end point is defined in the mid-sagittal plane (MO, R, PR, RCP),
+  else the search exploits lateral freedom (with the suprahyoids removed, "lowest" becomes a side excursion).
+Every objective also penalises residual speed (not at equilibrium) and, very lightly, total excitation.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from mujoco import rollout
+from scipy.spatial import ConvexHull
+
+from app.sim.anatomy import CLOSERS, MUSCLE_NAMES, Subject
+from app.sim.build import MM, build_model
+
+ENDPOINTS: tuple[str, ...] = ("ICP", "E", "PR", "LL", "RL", "RCP", "R", "MO")
+ALGORITHM_VERSION = 1
+# Each pattern is applied along a dentist's path: first with the closers silent (the jaw opens a little under
+# gravity and the other muscles position it clear of the overbite), then whole (the jaw closes onto the teeth
+# where the pattern puts it). Static patterns have several equilibria (behind or in front of the upper
+# incisor); this path is what makes protrusion and laterotrusion reachable from ICP.
+POSITION_S = 0.1
+HOLD_S = 0.25  # long enough to settle (the damped jaw's time constant is ~4 ms)
+R_CONDYLE_TRAVEL_LIMIT_MM = 0.5
+N_BOUNDARY_DIRECTIONS = 26
+
+
+def _pattern(**values: float) -> np.ndarray:
+    e = np.zeros(24)
+    for names, v in values.items():
+        for n in names.split("_"):
+            e[MUSCLE_NAMES.index(n)] = v
+    return e
+
+
+# Hand-made starting patterns for the reference subject (anatomy textbook roles); edited subjects start from
+# the reference subject's optimised patterns as well.
+HAND_SEEDS: dict[str, list[np.ndarray]] = {
+    "ICP": [_pattern(rat_lat_rmt_lmt_rsm_lsm_rmp_lmp=0.05)],
+    "E": [
+        _pattern(rsp_lsp_rip_lip=0.6, rsm_lsm=0.2, rad_lad=0.1),
+        _pattern(rsp_lsp_rip_lip=0.35, rsm_lsm_rmp_lmp=0.2),
+        _pattern(rip_lip=0.5, rad_lad=0.2, rsm_lsm=0.3),
+    ],
+    "PR": [_pattern(rsp_lsp_rip_lip=1.0, rsm_lsm_rmp_lmp=0.4)],
+    "LL": [_pattern(rsp_rip=1.0, lpt_lmt=0.6, rmp=0.4)],
+    "RL": [_pattern(lsp_lip=1.0, rpt_rmt=0.6, lmp=0.4)],
+    "RCP": [_pattern(rpt_lpt=1.0, rmt_lmt=0.5, rad_lad=0.3)],
+    "R": [_pattern(rad_lad_rgh_lgh=0.8, ram_lam_rpm_lpm=0.5, rpt_lpt=0.3)],
+    "MO": [_pattern(rad_lad_rgh_lgh_ram_lam_rpm_lpm=1.0, rsp_lsp_rip_lip=1.0)],
+}
+
+
+class EnvelopeError(RuntimeError):
+    """The envelope search could not produce a valid envelope (e.g. no point settled)."""
+
+
+@dataclass
+class Envelope:
+    model_hash: str
+    endpoints_mm: dict[str, np.ndarray]  # subject-frame mm
+    excitations: dict[str, np.ndarray]  # the static patterns reaching each end point
+    boundary_mm: np.ndarray  # (N, 3) boundary points, subject-frame mm
+    hull_volume_mm3: float
+    icp_mm: np.ndarray
+    evaluations: int = 0
+    seconds: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    def displacement_mm(self, name: str) -> np.ndarray:
+        return self.endpoints_mm[name] - self.icp_mm
+
+    def hull_points_mm(self) -> np.ndarray:
+        return np.vstack([np.array([self.endpoints_mm[k] for k in ENDPOINTS]), self.boundary_mm])
+
+    def to_dict(self) -> dict:
+        return {
+            "model_hash": self.model_hash,
+            "algorithm_version": ALGORITHM_VERSION,
+            "endpoints_mm": {k: _r(v) for k, v in self.endpoints_mm.items()},
+            "displacements_mm": {k: _r(self.displacement_mm(k)) for k in ENDPOINTS},
+            "hull_volume_mm3": round(self.hull_volume_mm3, 3),
+            "excitations": {k: _r(v, 5) for k, v in self.excitations.items()},
+            "boundary_mm": [_r(p) for p in self.boundary_mm],
+            "icp_mm": _r(self.icp_mm),
+            "evaluations": self.evaluations,
+            "seconds": round(self.seconds, 2),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Envelope:
+        return cls(
+            model_hash=d["model_hash"],
+            endpoints_mm={k: np.array(v) for k, v in d["endpoints_mm"].items()},
+            excitations={k: np.array(v) for k, v in d["excitations"].items()},
+            boundary_mm=np.array(d["boundary_mm"]),
+            hull_volume_mm3=float(d["hull_volume_mm3"]),
+            icp_mm=np.array(d["icp_mm"]),
+            evaluations=int(d.get("evaluations", 0)),
+            seconds=float(d.get("seconds", 0.0)),
+        )
+
+
+def _r(v, nd: int = 4) -> list[float]:
+    return [round(float(x), nd) for x in v]
+
+
+# -- simulating static patterns ---------------------------------------------------------------------------
+class PatternSimulator:
+    """Simulates batches of static excitation patterns from ICP to equilibrium, on all cores."""
+
+    def __init__(self, subject: Subject, nthread: int | None = None):
+        self.subject = subject
+        self.model = build_model(subject)
+        self.nthread = nthread or max(1, min(2, os.cpu_count() or 1))
+        self.datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
+        d = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, d)
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.initial_state = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, d, self.initial_state, spec)
+        self.n_position = round(POSITION_S / self.model.opt.timestep)
+        self.n_hold = round(HOLD_S / self.model.opt.timestep)
+        self.closers = np.array([MUSCLE_NAMES.index(n) for n in CLOSERS])
+        self.icp_mm = np.array(subject.incisor_mm)
+        self.condyles_mm = {s: np.array(getattr(subject, f"condyle_{s}_mm")) for s in ("left", "right")}
+        self.evaluations = 0
+
+    def simulate(self, patterns: np.ndarray) -> dict[str, np.ndarray]:
+        """Final incisor displacement (mm), speed (mm/s) and condyle anterior travel (mm) per pattern."""
+        patterns = np.clip(np.atleast_2d(patterns), 0.0, 1.0)
+        n = len(patterns)
+        control = np.empty((n, self.n_position + self.n_hold, 24))
+        positioning = patterns.copy()
+        positioning[:, self.closers] = 0.0
+        control[:, : self.n_position] = positioning[:, None, :]
+        control[:, self.n_position :] = patterns[:, None, :]
+        _, sensordata = rollout.rollout(self.model, self.datas, self.initial_state, control, persistent_pool=False)
+        self.evaluations += n
+        last = sensordata[:, -1, :]
+        incisor = last[:, 0:3] / MM
+        speed = np.linalg.norm(last[:, 3:6], axis=1) / MM
+        travel = np.stack(
+            [self.condyles_mm[s][1] - last[:, 6 + 3 * i + 1] / MM for i, s in enumerate(("left", "right"))],
+            axis=1,
+        )
+        return {"d": incisor - self.icp_mm, "speed": speed, "travel": travel, "excitation": patterns}
+
+
+# -- objectives --------------------------------------------------------------------------------------------
+def objective(name: str, sim: dict[str, np.ndarray], edge_mm: np.ndarray) -> np.ndarray:
+    d, speed, travel, e = sim["d"], sim["speed"], sim["travel"], sim["excitation"]
+    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+    common = -0.02 * speed - 0.01 * e.sum(axis=1)
+    if name == "ICP":
+        return -np.linalg.norm(d, axis=1) + common
+    if name == "E":
+        return -np.linalg.norm(d - edge_mm, axis=1) + common
+    if name == "MO":
+        return -dz - 2.0 * np.abs(dx) + common
+    if name == "R":
+        excess = np.maximum(travel.max(axis=1) - R_CONDYLE_TRAVEL_LIMIT_MM, 0.0)
+        return -dz - 2.0 * np.abs(dx) - 20.0 * excess + common
+    if name == "PR":
+        return -dy - 2.0 * np.abs(dx) + 0.1 * dz + common
+    if name == "RCP":
+        return dy - 2.0 * np.abs(dx) + 0.1 * dz + common
+    if name == "LL":
+        return dx + 0.1 * dz + common
+    if name == "RL":
+        return -dx + 0.1 * dz + common
+    if name.startswith("dir:"):
+        v = np.array([float(c) for c in name[4:].split(",")])
+        return d @ v + common
+    raise ValueError(f"unknown envelope objective {name!r}")
+
+
+def boundary_directions(n: int = N_BOUNDARY_DIRECTIONS) -> np.ndarray:
+    """Quasi-uniform unit directions (Fibonacci sphere), fixed so results are deterministic."""
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    theta = math.pi * (1 + 5**0.5) * i
+    return np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=1)
+
+
+# -- the search ----------------------------------------------------------------------------------------------
+@dataclass
+class SearchSettings:
+    population: int = 24
+    elites: int = 6
+    generations: int = 10
+    boundary_generations: int = 5
+    initial_sigma: float = 0.25
+    min_sigma: float = 0.02
+    random_starts: int = 1
+    seed: int = 0
+
+
+def _cem(
+    names: list[str],
+    starts: list[list[np.ndarray]],
+    simulator: PatternSimulator,
+    edge_mm: np.ndarray,
+    settings: SearchSettings,
+    generations: int,
+    rng: np.random.Generator,
+    archive: list[dict],
+) -> dict[str, tuple[float, np.ndarray, np.ndarray]]:
+    """Cross-entropy search, all objectives and starts batched into one rollout per generation."""
+    runs = [(name, s) for name, ss in zip(names, starts, strict=True) for s in ss]
+    means = np.array([s for _, s in runs])
+    sigmas = np.full_like(means, settings.initial_sigma)
+    best: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}
+    p = settings.population
+    for _ in range(generations):
+        noise = rng.standard_normal((len(runs), p, 24))
+        cand = np.clip(means[:, None, :] + sigmas[:, None, :] * noise, 0.0, 1.0)
+        cand[:, 0] = means  # keep the mean itself in the population (elitism)
+        sim = simulator.simulate(cand.reshape(-1, 24))
+        archive.append(sim)
+        for r, (name, _) in enumerate(runs):
+            sl = slice(r * p, (r + 1) * p)
+            part = {k: v[sl] for k, v in sim.items()}
+            score = objective(name, part, edge_mm)
+            order = np.argsort(-score, kind="stable")
+            elite = cand[r, order[: settings.elites]]
+            means[r] = elite.mean(axis=0)
+            sigmas[r] = np.maximum(0.7 * sigmas[r] + 0.3 * elite.std(axis=0), settings.min_sigma)
+            top = order[0]
+            if name not in best or score[top] > best[name][0]:
+                best[name] = (float(score[top]), part["excitation"][top].copy(), part["d"][top].copy())
+    return best
+
+
+def compute_envelope(
+    subject: Subject,
+    seed_patterns: dict[str, np.ndarray] | None = None,
+    settings: SearchSettings | None = None,
+    nthread: int | None = None,
+) -> Envelope:
+    """Search the envelope of motion of `subject` (deterministic for given settings)."""
+    import time
+
+    t0 = time.perf_counter()
+    settings = settings or SearchSettings()
+    rng = np.random.default_rng(settings.seed)
+    sim = PatternSimulator(subject, nthread=nthread)
+    edge_mm = np.array(subject.upper_incisor_edge_offset_mm)
+    archive: list[dict] = []
+    names = list(ENDPOINTS)
+    starts = []
+    for n in names:
+        s = [np.array(x, dtype=float) for x in HAND_SEEDS[n]]
+        if seed_patterns and n in seed_patterns:
+            s.append(np.array(seed_patterns[n], dtype=float))
+        s += [rng.uniform(0.0, 0.5, 24) for _ in range(settings.random_starts)]
+        starts.append(s)
+    best = _cem(names, starts, sim, edge_mm, settings, settings.generations, rng, archive)
+
+    # boundary: each direction starts from the best archived pattern in that direction
+    pool = {k: np.concatenate([a[k] for a in archive]) for k in ("d", "speed", "excitation")}
+    dirs = boundary_directions()
+    dnames = [f"dir:{v[0]:.6f},{v[1]:.6f},{v[2]:.6f}" for v in dirs]
+    settled = pool["speed"] < 5.0
+    dstarts = []
+    for v in dirs:
+        score = np.where(settled, pool["d"] @ v, -np.inf)
+        dstarts.append([pool["excitation"][int(np.argmax(score))]])
+    dbest = _cem(dnames, dstarts, sim, edge_mm, settings, settings.boundary_generations, rng, archive)
+
+    endpoints = {n: sim.icp_mm + best[n][2] for n in names}
+    # E sits on a ridge (the incisal edge): static patterns slide off it to either side, so the end point is
+    # the edge itself, and the search only reports how close a static pattern gets to it.
+    e_reach_error_mm = float(np.linalg.norm(best["E"][2] - edge_mm))
+    endpoints["E"] = sim.icp_mm + edge_mm
+    excitations = {n: best[n][1] for n in names}
+    boundary = np.array([sim.icp_mm + dbest[n][2] for n in dnames])
+    points = np.vstack([np.array(list(endpoints.values())), boundary])
+    try:
+        volume = float(ConvexHull(points).volume)
+    except Exception as exc:  # degenerate hull: every pattern ended in the same place
+        raise EnvelopeError(f"the envelope is degenerate (no 3D motion found): {exc}") from exc
+    return Envelope(
+        model_hash=subject.model_hash(),
+        endpoints_mm=endpoints,
+        excitations=excitations,
+        boundary_mm=boundary,
+        hull_volume_mm3=volume,
+        icp_mm=sim.icp_mm,
+        evaluations=sim.evaluations,
+        seconds=time.perf_counter() - t0,
+        extra={"E_static_reach_error_mm": e_reach_error_mm},
+    )
+
+
+# -- caching ---------------------------------------------------------------------------------------------------
+def _shipped_reference_path() -> Path:
+    return Path(__file__).parent / "reference" / "envelope.json"
+
+
+def _cache_path(model_hash: str) -> Path:
+    from app.config import cache_dir
+
+    return cache_dir() / "envelopes" / f"{model_hash}-v{ALGORITHM_VERSION}.json"
+
+
+@functools.lru_cache(maxsize=64)
+def _envelope_cached(model_hash: str, subject_json: str) -> Envelope:
+    shipped = _shipped_reference_path()
+    if shipped.exists():
+        d = json.loads(shipped.read_text())
+        if d.get("model_hash") == model_hash and d.get("algorithm_version") == ALGORITHM_VERSION:
+            return Envelope.from_dict(d)
+    path = _cache_path(model_hash)
+    if path.exists():
+        return Envelope.from_dict(json.loads(path.read_text()))
+    subject = Subject.from_json(subject_json)
+    seeds = None
+    if shipped.exists():
+        seeds = {k: np.array(v) for k, v in json.loads(shipped.read_text())["excitations"].items()}
+    env = compute_envelope(subject, seed_patterns=seeds)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(env.to_dict()))
+    tmp.replace(path)  # atomic: a crash never leaves a half-written cache entry
+    return env
+
+
+def envelope_for(subject: Subject) -> Envelope:
+    """The envelope of a subject, cached by model hash (the reference's ships with the project)."""
+    return _envelope_cached(subject.model_hash(), subject.to_json())

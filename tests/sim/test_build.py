@@ -1,0 +1,226 @@
+"""Physics invariants of the reference jaw, through the real MuJoCo model."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from app.sim.anatomy import CLOSERS, MUSCLE_NAMES
+from app.sim.build import MM, JawPhysics, build_mjcf, export_mjcf, muscle_parameters, peck_force_n
+from app.sim.edits import apply_edits, parse_plan
+from app.sim.envelope import envelope_for
+from app.sim.reference import reference_subject
+
+
+@pytest.fixture(scope="module")
+def subject():
+    return reference_subject()
+
+
+@pytest.fixture
+def jaw(subject):
+    return JawPhysics(subject)
+
+
+def excitation(names, value=1.0):
+    e = np.zeros(24)
+    for n in names:
+        e[MUSCLE_NAMES.index(n)] = value
+    return e
+
+
+def test_actuators_are_the_24_muscles_in_action_order(jaw):
+    names = [jaw.model.actuator(i).name for i in range(jaw.model.nu)]
+    assert names == list(MUSCLE_NAMES)
+
+
+def test_muscle_force_length_matches_pecks_law_within_10_percent_of_max_force(subject, jaw):
+    # MuJoCo's own muscle functions with the compiled model's parameters, against Peck's law as stated.
+    m = jaw.model
+    for i, muscle in enumerate(subject.muscles):
+        lo_mm = muscle.length_mm()
+        lr = m.actuator_lengthrange[i]
+        prm = m.actuator_gainprm[i, :9]
+        bias = m.actuator_biasprm[i, :9]
+        # the working range: fibre lengths 0.6–1.4 of optimal (Peck's active curve spans 0.5–1.5)
+        r = muscle.tendon_ratio
+        for n in np.linspace(0.6, 1.4, 17):
+            length_mm = lo_mm * (r + (1 - r) * n)
+            for e in (0.0, 0.5, 1.0):
+                gain = mujoco.mju_muscleGain(length_mm * MM, 0.0, lr, 0.0, prm)
+                passive = mujoco.mju_muscleBias(length_mm * MM, lr, 0.0, bias)
+                tension_mujoco = -(gain * e + passive)
+                tension_peck = peck_force_n(muscle, length_mm, lo_mm, e)
+                assert abs(tension_mujoco - tension_peck) <= 0.10 * muscle.max_force_n, (muscle.name, n, e)
+
+
+def test_muscle_at_the_closed_pose_produces_its_max_force(subject, jaw):
+    # at ICP every muscle sits at its optimal length: full excitation gives max force (no force-velocity at rest)
+    jaw.data.ctrl[:] = 1.0
+    mujoco.mj_forward(jaw.model, jaw.data)
+    tension = jaw.muscle_tension_n()
+    expected = np.array([m.max_force_n for m in subject.muscles])
+    np.testing.assert_allclose(tension, expected, rtol=1e-3)
+
+
+def test_passive_force_is_one_and_a_half_percent_of_max_at_max_length(subject, jaw):
+    m = jaw.model
+    for i, muscle in enumerate(subject.muscles):
+        length = muscle.length_mm() * muscle.max_over_opt_length * MM
+        passive = -mujoco.mju_muscleBias(length, m.actuator_lengthrange[i], 0.0, m.actuator_biasprm[i, :9])
+        assert passive == pytest.approx(0.015 * muscle.max_force_n, rel=1e-6)
+
+
+def test_a_muscle_pulls_its_insertion_towards_its_origin(subject):
+    # gravity off and no other muscle: the anterior digastric opens the jaw, so its jaw end moves towards the hyoid
+    jaw = JawPhysics(subject)
+    jaw.model.opt.gravity[:] = 0
+    for name in ("rad", "lad", "rsp", "lsp"):
+        jaw.reset()
+        muscle = subject.muscle(name)
+        end = "insertion" if muscle.insertion_body == "jaw" else "origin"
+        fixed = np.array(muscle.origin_mm if end == "insertion" else muscle.insertion_mm)
+        site = jaw.model.site(f"{name}.{end}").id
+        before = jaw.data.site_xpos[site] / MM
+        jaw.step(excitation([name]), 20)
+        after = jaw.data.site_xpos[site] / MM
+        towards = (fixed - before) / np.linalg.norm(fixed - before)
+        assert (after - before) @ towards > 0.05, name  # mm moved along the line of action
+    jaw.model.opt.gravity[:] = (0, 0, -9.81)
+
+
+def test_removed_muscle_produces_exactly_zero_force(subject):
+    edited = apply_edits(subject, parse_plan({"edits": [{"type": "remove_muscle", "muscles": ["rsm"]}]}))
+    jaw = JawPhysics(edited)
+    i = MUSCLE_NAMES.index("rsm")
+    mujoco.mj_forward(jaw.model, jaw.data)
+    relaxed = jaw.data.qfrc_actuator.copy()
+    jaw.data.ctrl[:] = excitation(["rsm"])
+    mujoco.mj_forward(jaw.model, jaw.data)
+    assert jaw.data.actuator_force[i] == 0.0
+    assert np.array_equal(jaw.data.qfrc_actuator, relaxed)  # exciting it changes nothing at all
+    jaw.step(excitation(["rsm"]), 50)
+    assert jaw.data.actuator_force[i] == 0.0
+
+
+def test_weakened_muscle_force_scales_with_the_factor(subject):
+    edited = apply_edits(subject, parse_plan({"edits": [{"type": "scale_strength", "muscle": "rmt", "factor": 0.5}]}))
+    jaw = JawPhysics(edited)
+    jaw.data.ctrl[:] = 1.0
+    mujoco.mj_forward(jaw.model, jaw.data)
+    assert jaw.muscle_tension_n()[MUSCLE_NAMES.index("rmt")] == pytest.approx(0.5 * 95.6, rel=1e-3)
+
+
+def test_condyles_stay_on_their_guides_under_full_co_contraction(jaw):
+    # spec: within 1 mm during the transient of a 0 -> 1 step of all 24 muscles, within 0.5 mm at steady state
+    worst = 0.0
+    for _ in range(500):
+        jaw.step(np.ones(24))
+        worst = max(worst, jaw.guide_error_mm("left"), jaw.guide_error_mm("right"))
+    assert worst <= 1.0
+    assert jaw.guide_error_mm("left") <= 0.5
+    assert jaw.guide_error_mm("right") <= 0.5
+
+
+def test_condyles_stay_on_their_guides_in_wide_opening(jaw):
+    jaw.step(excitation(["rad", "lad", "rgh", "lgh", "ram", "lam", "rpm", "lpm", "rsp", "lsp", "rip", "lip"]), 400)
+    travel = jaw.condyle_travel_mm("left")
+    assert travel[0] > 4.0  # the condyle translated down the eminence, so the curve is exercised
+    assert jaw.guide_error_mm("left") <= 0.5 and jaw.guide_error_mm("right") <= 0.5
+
+
+def test_lateral_sliding_is_limited_by_the_fossa_walls(subject, jaw):
+    # the contralateral lateral pterygoids push hard sideways; Bennett movement stays ~±1.5 mm per condyle
+    jaw.step(excitation(["rsp", "rip"]), 400)
+    limit = subject.guide.lateral_limit_mm
+    for side in ("left", "right"):
+        assert abs(jaw.condyle_travel_mm(side)[2]) <= limit + 0.2
+
+
+def test_posterior_wall_limits_retrusion(subject, jaw):
+    jaw.step(excitation(["rpt", "lpt", "rmt", "lmt"]), 400)
+    wall = subject.guide.wall_travel_mm()
+    for side in ("left", "right"):
+        assert jaw.condyle_travel_mm(side)[0] >= wall - 0.2
+
+
+def test_closers_stepped_to_full_never_push_the_incisor_above_icp_or_into_the_teeth(jaw):
+    # ~1.5 kN on a 0.2 kg jaw moves millimetres per millisecond: contacts must hold from the first step
+    highest, deepest = -np.inf, 0.0
+    for _ in range(500):
+        jaw.step(excitation(CLOSERS))
+        highest = max(highest, jaw.incisor_displacement_mm()[2])
+        deepest = max(deepest, jaw.penetration_mm())
+    assert highest <= 0.05  # mm: the preload (0.02 mm) plus solver softness
+    assert deepest <= 0.5
+
+
+def test_every_tooth_touches_at_the_intercuspal_position(jaw):
+    touching = {jaw.model.geom(jaw.data.contact[i].geom1).name for i in range(jaw.data.ncon)}
+    assert touching == {f"lower_{n}" for n in jaw.subject.lower_contacts_mm} | {"lower_incisor"}
+
+
+def tendon_jacobian(m, d, t):
+    """Dense row of MuJoCo's sparse tendon Jacobian."""
+    row = np.zeros(m.nv)
+    adr, nnz = m.ten_J_rowadr[t], m.ten_J_rownnz[t]
+    row[m.ten_J_colind[adr : adr + nnz]] = d.ten_J[adr : adr + nnz]
+    return row
+
+
+def test_capsules_are_slack_at_rest_and_stretch_with_their_stiffness(subject, jaw):
+    m, d = jaw.model, jaw.data
+    ids = [m.tendon(c.name).id for c in subject.capsules]
+    mujoco.mj_forward(m, d)
+    assert np.allclose(d.qfrc_spring, 0.0)  # slack at the closed pose: no spring force at all
+    # wide protrusion stretches the capsules past their slack length
+    jaw.step(excitation(["rsp", "lsp", "rip", "lip"]), 300)
+    mujoco.mj_forward(m, d)
+    expected = np.zeros(m.nv)
+    stretched = 0
+    for t, c in zip(ids, subject.capsules, strict=True):
+        slack_m = (c.loop_length_mm() + subject.capsule_slack_mm) * MM
+        excess = d.ten_length[t] - slack_m
+        if excess > 0:
+            stretched += 1
+            expected += -subject.capsule_stiffness_n_per_mm * 1000.0 * excess * tendon_jacobian(m, d, t)
+    assert stretched == 2
+    np.testing.assert_allclose(d.qfrc_spring, expected, rtol=1e-4, atol=1e-6)  # MJCF keeps 7 digits
+
+
+def test_jaw_sags_without_muscle_tone(jaw):
+    jaw.step(np.zeros(24), 500)
+    assert jaw.incisor_displacement_mm()[2] < -5.0
+
+
+def test_the_icp_pattern_holds_the_closed_pose(subject, jaw):
+    pattern = envelope_for(subject).excitations["ICP"]
+    jaw.step(pattern, 1000)
+    assert np.linalg.norm(jaw.incisor_displacement_mm()) < 0.2
+
+
+def test_the_physics_is_deterministic(subject):
+    a, b = JawPhysics(subject), JawPhysics(subject)
+    e = np.random.default_rng(0).uniform(0, 1, 24)
+    a.step(e, 300)
+    b.step(e, 300)
+    assert np.array_equal(a.data.qpos, b.data.qpos)
+
+
+def test_moving_an_insertion_moves_its_site_and_resets_its_optimal_length(subject):
+    plan = {"edits": [{"type": "move_attachment", "muscle": "rsm", "end": "insertion", "offset_mm": [0, -5, 0]}]}
+    edited = apply_edits(subject, parse_plan(plan))
+    jaw = JawPhysics(edited)
+    site = jaw.model.site("rsm.insertion").id
+    np.testing.assert_allclose(jaw.data.site_xpos[site] / MM, np.array(subject.muscle("rsm").insertion_mm) + [0, -5, 0])
+    assert muscle_parameters(edited.muscle("rsm")).optimal_length_m == pytest.approx(
+        edited.muscle("rsm").length_mm() * MM
+    )
+
+
+def test_exported_mjcf_loads_from_its_folder_with_named_actuators_and_sites(subject, tmp_path):
+    path = export_mjcf(subject, tmp_path)
+    model = mujoco.MjModel.from_xml_path(str(path))
+    assert [model.actuator(i).name for i in range(model.nu)] == list(MUSCLE_NAMES)
+    for site in ("incisor", "condyle_left", "condyle_right"):
+        assert model.site(site).id >= 0
+    assert subject.model_hash() in build_mjcf(subject)
