@@ -71,7 +71,7 @@ from gymnasium.vector.utils import batch_space
 
 from app.sim.anatomy import BILATERAL_PAIRS, MUSCLE_NAMES, Subject
 from app.sim.build import TIMESTEP_S, JawPhysics
-from app.sim.envelope import ENDPOINTS
+from app.sim.envelope import ENDPOINTS, envelope_for
 from app.sim.reference import PAPER_ENVELOPE_DISPLACEMENTS_MM
 
 ENV_ID = "Posselt/JawReach-v0"
@@ -179,14 +179,7 @@ def endpoint_array_mm(endpoints_mm: Mapping[str, Any]) -> np.ndarray:
 
 
 def envelope_endpoints_mm(base_subject: Subject) -> dict[str, np.ndarray]:
-    """The unedited subject's Posselt end points from its computed envelope (app.sim.envelope)."""
-    try:
-        from app.sim.envelope import envelope_for  # lazy: the envelope search is heavy and optional here
-    except ImportError as exc:
-        raise EnvError(
-            "endpoints_mm: none given and app.sim.envelope is unavailable; pass endpoints_mm "
-            "(e.g. app.sim.env.paper_endpoints_mm(subject))"
-        ) from exc
+    """The unedited subject's Posselt end points from its computed envelope (cached by model hash)."""
     return dict(envelope_for(base_subject).endpoints_mm)
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
-import types
 import warnings
 from dataclasses import replace
 
@@ -101,9 +100,7 @@ def test_importing_the_module_twice_does_not_fail():
 def test_spaces_are_the_papers():
     env = make(paper_endpoints_mm(reference_subject()))
     assert env.action_space.shape == (24,) and env.action_space.dtype == np.float32
-    assert np.all(env.action_space.low == np.float32(-0.1)) and np.all(
-        env.action_space.high == np.float32(0.1)
-    )
+    assert np.all(env.action_space.low == np.float32(-0.1)) and np.all(env.action_space.high == np.float32(0.1))
     assert env.observation_space.shape == (33,) and env.observation_space.dtype == np.float32
 
 
@@ -125,9 +122,7 @@ def test_observation_after_a_step_reports_the_new_state(endpoints):
     env = make(endpoints)
     env.reset(seed=0)
     obs, *_, info = env.step(np.full(24, 0.05, np.float32))
-    np.testing.assert_allclose(
-        obs[0:3], info["incisor_mm"] - np.array(reference_subject().incisor_mm), atol=OBS_TOL
-    )
+    np.testing.assert_allclose(obs[0:3], info["incisor_mm"] - np.array(reference_subject().incisor_mm), atol=OBS_TOL)
     np.testing.assert_allclose(obs[0:3], env.physics.incisor_displacement_mm(), atol=OBS_TOL)
     np.testing.assert_allclose(obs[3:6], env.physics.incisor_velocity_mm_s(), rtol=1e-6, atol=OBS_TOL)
     np.testing.assert_allclose(obs[9:], info["excitations"], atol=1e-7)
@@ -343,28 +338,15 @@ def test_an_edited_jaw_is_simulated_while_targets_stay_the_unedited_ones(endpoin
     assert JawReachEnv(endpoints_mm=endpoints, subject=edited).base_subject is edited  # default: itself
 
 
-def test_default_targets_come_from_the_base_subjects_envelope(monkeypatch, endpoints):
-    # app.sim.envelope is another module's job (and a slow search); a stand-in records what it is asked for
-    asked = []
+def test_default_targets_come_from_the_unedited_subjects_envelope():
+    # the real envelope of the base subject (the reference's ships with the project, so this is quick)
+    from app.sim.envelope import envelope_for
 
-    def envelope_for(subject):
-        asked.append(subject)
-        return types.SimpleNamespace(endpoints_mm=endpoints)
-
-    monkeypatch.setitem(sys.modules, "app.sim.envelope", types.SimpleNamespace(envelope_for=envelope_for))
     base = reference_subject()
     edited = base.with_muscle(replace(base.muscle("lsm"), strength_factor=0.5))
     env = JawReachEnv(subject=edited, base_subject=base)
-    assert asked == [base]
-    np.testing.assert_array_equal(env.endpoints_mm, np.array([endpoints[n] for n in ENDPOINT_NAMES]))
-    JawReachVectorEnv(3, subject=edited, base_subject=base).close()
-    assert asked == [base, base]  # once for all three jaws
-
-
-def test_missing_envelope_module_says_to_pass_endpoints(monkeypatch):
-    monkeypatch.setitem(sys.modules, "app.sim.envelope", None)  # makes the import fail
-    with pytest.raises(EnvError, match="endpoints_mm"):
-        JawReachEnv()
+    expected = envelope_for(base).endpoints_mm
+    np.testing.assert_array_equal(env.endpoints_mm, np.array([expected[n] for n in ENDPOINT_NAMES]))
 
 
 # -- vector env ----------------------------------------------------------------------------------------------
