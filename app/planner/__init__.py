@@ -1,0 +1,26 @@
+"""Planning on top of the simulated jaw: the test protocol and its metrics (and, later, plans, comparisons,
+sweeps). Composes app.sim and a policy; knows nothing of the database or HTTP (see DESIGN.md)."""
+
+from app.planner.protocol import (
+    PROTOCOL_VERSION,
+    Actor,
+    ProtocolError,
+    ProtocolResult,
+    ProtocolTrajectories,
+    Run,
+    protocol_metrics,
+    protocol_targets,
+    run_protocol,
+)
+
+__all__ = [
+    "PROTOCOL_VERSION",
+    "Actor",
+    "ProtocolError",
+    "ProtocolResult",
+    "ProtocolTrajectories",
+    "Run",
+    "protocol_metrics",
+    "protocol_targets",
+    "run_protocol",
+]
