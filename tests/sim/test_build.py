@@ -211,7 +211,7 @@ def test_moving_an_insertion_moves_its_site_and_resets_its_optimal_length(subjec
     edited = apply_edits(subject, parse_plan(plan))
     jaw = JawPhysics(edited)
     site = jaw.model.site("rsm.insertion").id
-    np.testing.assert_allclose(jaw.data.site_xpos[site] / MM, np.array(subject.muscle("rsm").insertion_mm) + [0, -5, 0])
+    np.testing.assert_allclose(jaw.data.site_xpos[site] / MM, np.add(subject.muscle("rsm").insertion_mm, (0, -5, 0)))
     assert muscle_parameters(edited.muscle("rsm")).optimal_length_m == pytest.approx(
         edited.muscle("rsm").length_mm() * MM
     )

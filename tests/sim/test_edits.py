@@ -357,9 +357,7 @@ def test_removing_a_muscle_already_removed_in_the_subject_is_rejected():
     assert "in the subject already" in str(err.value)
 
 
-@pytest.mark.parametrize(
-    "edit", [move(muscle="rsp", offset_mm=[1, 0, 0]), scale("rsp", 0.5)], ids=["move", "scale"]
-)
+@pytest.mark.parametrize("edit", [move(muscle="rsp", offset_mm=[1, 0, 0]), scale("rsp", 0.5)], ids=["move", "scale"])
 def test_editing_a_removed_muscle_is_rejected(edit):
     with pytest.raises(EditError) as err:
         apply_plan(remove("rsp"), edit)
@@ -414,8 +412,7 @@ DESCRIPTIONS = {
     ),
     "other directions": (
         move(offset_mm=[-1, 2, -3]),
-        "move right superficial masseter insertion 1.0 mm right, 2.0 mm posterior, 3.0 mm inferior "
-        "(3.7 mm in all)",
+        "move right superficial masseter insertion 1.0 mm right, 2.0 mm posterior, 3.0 mm inferior (3.7 mm in all)",
     ),
     "target": (
         move(to_mm=[-40, -30.04, -55]),

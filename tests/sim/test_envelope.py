@@ -123,16 +123,20 @@ def test_the_search_is_deterministic(subject):
     assert a.hull_volume_mm3 == b.hull_volume_mm3
 
 
+SUPRAHYOIDS_REMOVED = {"edits": [{"type": "remove_muscle", "muscles": list(SUPRAHYOIDS)}]}
+
+
 @pytest.fixture(scope="module")
 def without_suprahyoids(subject, reference):
-    edited = apply_edits(subject, parse_plan({"edits": [{"type": "remove_muscle", "muscles": list(SUPRAHYOIDS)}]}))
-    return compute_envelope(edited, seed_patterns=reference.excitations)
+    # envelope_for: the search seeded with the reference's patterns, cached by model hash (the CLI test reuses it)
+    edited = apply_edits(subject, parse_plan(SUPRAHYOIDS_REMOVED))
+    return envelope_for(edited)
 
 
 @pytest.fixture(scope="module")
 def without_lateral_pterygoids(subject, reference):
     plan = {"edits": [{"type": "remove_muscle", "muscles": list(LATERAL_PTERYGOIDS)}]}
-    return compute_envelope(apply_edits(subject, parse_plan(plan)), seed_patterns=reference.excitations)
+    return envelope_for(apply_edits(subject, parse_plan(plan)))
 
 
 def test_removing_the_suprahyoids_cuts_maximum_opening_by_at_least_30_percent(reference, without_suprahyoids):
@@ -141,9 +145,7 @@ def test_removing_the_suprahyoids_cuts_maximum_opening_by_at_least_30_percent(re
     assert resected <= 0.7 * healthy, f"opening {resected:.1f} mm vs healthy {healthy:.1f} mm"
 
 
-def test_removing_the_lateral_pterygoids_reduces_protrusion_and_the_envelope(
-    reference, without_lateral_pterygoids
-):
+def test_removing_the_lateral_pterygoids_reduces_protrusion_and_the_envelope(reference, without_lateral_pterygoids):
     # Clinically the lateral pterygoids are the main protruders. With a fixed hyoid the superficial masseter
     # and the mylohyoids can still protrude the model somewhat; the README reports how much.
     healthy = -reference.displacement_mm("PR")[1]

@@ -1,0 +1,63 @@
+"""The `posselt` command through its real entry points (a subprocess where it matters)."""
+
+import json
+import subprocess
+import sys
+
+import mujoco
+import pytest
+
+from app.cli import main
+from app.sim.anatomy import MUSCLE_NAMES
+from app.sim.envelope import ENDPOINTS
+from app.sim.reference import reference_subject
+
+
+def posselt(*args):
+    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_envelope_json_has_the_documented_shape():
+    out = posselt("envelope", "--json")
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    assert set(doc["endpoints_mm"]) == set(ENDPOINTS)
+    assert all(len(v) == 3 for v in doc["endpoints_mm"].values())
+    assert doc["hull_volume_mm3"] > 0
+    assert set(doc["excitations"]) == set(ENDPOINTS)
+    assert all(len(v) == 24 for v in doc["excitations"].values())
+    assert doc["model_hash"] == reference_subject().model_hash()
+
+
+def test_envelope_of_a_plan_reflects_its_edits(tmp_path, capsys):
+    plan = tmp_path / "plan.json"
+    from tests.sim.test_envelope import SUPRAHYOIDS_REMOVED
+
+    plan.write_text(json.dumps(SUPRAHYOIDS_REMOVED))
+    assert main(["envelope", "--plan", str(plan), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["model_hash"] != reference_subject().model_hash()
+    assert doc["edits"] == SUPRAHYOIDS_REMOVED["edits"]
+    assert doc["displacements_mm"]["MO"][2] > -20  # no suprahyoids: far less opening than the healthy ~33 mm
+
+
+def test_a_bad_plan_is_refused_with_the_field_named(tmp_path):
+    plan = tmp_path / "plan.json"
+    plan.write_text(json.dumps({"edits": [{"type": "scale_strength", "muscle": "xyz", "factor": 0.5}]}))
+    out = posselt("envelope", "--plan", str(plan))
+    assert out.returncode == 2
+    assert "edits[0].muscle" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_export_mjcf_writes_a_model_mujoco_loads(tmp_path):
+    out = posselt("export-mjcf", "-o", str(tmp_path / "jaw"))
+    assert out.returncode == 0, out.stderr
+    model = mujoco.MjModel.from_xml_path(out.stdout.strip())
+    assert [model.actuator(i).name for i in range(model.nu)] == list(MUSCLE_NAMES)
+    assert {model.site(n).name for n in ("incisor", "condyle_left", "condyle_right")}
+    assert model.nmesh in (0, 3)
+
+
+@pytest.mark.parametrize("args", [["envelope", "--subject", "nobody"], ["export-mjcf"]])
+def test_usage_errors_exit_nonzero(args):
+    assert posselt(*args).returncode == 2
