@@ -2,9 +2,10 @@
 
 For each Posselt end point (ICP, E, PR, LL, RL, RCP, R, MO) an objective over the 24 static excitations is
 maximised by a multi-start cross-entropy search; each candidate pattern is simulated from ICP to equilibrium
-(`mujoco.rollout`, both cores) along a fixed path (see POSITION_S). Then boundary points in many
-directions are searched, seeded with the best
-pattern seen so far in that direction. The hull of end points + boundary points is the envelope.
+(`mujoco.rollout`, both cores) along one of two paths: the dentist's (see POSITION_S) or the pattern applied
+whole from the start; every seed is tried on both. Then boundary points in many directions are searched,
+seeded with the best pattern (and its path) seen so far in that direction. The hull of end points +
+boundary points is the envelope.
 
 Objectives (incisor displacement d from ICP in mm, x left, y posterior, z superior):
 - ICP: stay at ICP (−|d|); E: the upper incisor's edge itself (a ridge no static pattern holds; the search
@@ -36,7 +37,7 @@ from app.sim.anatomy import CLOSERS, MUSCLE_NAMES, Subject
 from app.sim.build import MM, build_model
 
 ENDPOINTS: tuple[str, ...] = ("ICP", "E", "PR", "LL", "RL", "RCP", "R", "MO")
-ALGORITHM_VERSION = 1
+ALGORITHM_VERSION = 2
 # Each pattern is applied along a dentist's path: first with the closers silent (the jaw opens a little under
 # gravity and the other muscles position it clear of the overbite), then whole (the jaw closes onto the teeth
 # where the pattern puts it). Static patterns have several equilibria (behind or in front of the upper
@@ -64,7 +65,7 @@ HAND_SEEDS: dict[str, list[np.ndarray]] = {
         _pattern(rsp_lsp_rip_lip=0.35, rsm_lsm_rmp_lmp=0.2),
         _pattern(rip_lip=0.5, rad_lad=0.2, rsm_lsm=0.3),
     ],
-    "PR": [_pattern(rsp_lsp_rip_lip=1.0, rsm_lsm_rmp_lmp=0.4)],
+    "PR": [_pattern(rsp_lsp_rip_lip=1.0, rsm_lsm_rmp_lmp=0.4), _pattern(rsp_lsp_rip_lip=1.0, rsm_lsm=0.8, rmp_lmp=0.4)],
     "LL": [_pattern(rsp_rip=1.0, lpt_lmt=0.6, rmp=0.4)],
     "RL": [_pattern(lsp_lip=1.0, rpt_rmt=0.6, lmp=0.4)],
     "RCP": [_pattern(rpt_lpt=1.0, rmt_lmt=0.5, rad_lad=0.3)],
@@ -107,6 +108,7 @@ class Envelope:
             "icp_mm": _r(self.icp_mm),
             "evaluations": self.evaluations,
             "seconds": round(self.seconds, 2),
+            "paths": self.extra.get("paths", {}),
         }
 
     @classmethod
@@ -120,6 +122,7 @@ class Envelope:
             icp_mm=np.array(d["icp_mm"]),
             evaluations=int(d.get("evaluations", 0)),
             seconds=float(d.get("seconds", 0.0)),
+            extra={"paths": d.get("paths", {})},
         )
 
 
@@ -148,13 +151,16 @@ class PatternSimulator:
         self.condyles_mm = {s: np.array(getattr(subject, f"condyle_{s}_mm")) for s in ("left", "right")}
         self.evaluations = 0
 
-    def simulate(self, patterns: np.ndarray) -> dict[str, np.ndarray]:
-        """Final incisor displacement (mm), speed (mm/s) and condyle anterior travel (mm) per pattern."""
+    def simulate(self, patterns: np.ndarray, direct: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Final incisor displacement (mm), speed (mm/s) and condyle anterior travel (mm) per pattern.
+
+        `direct[i]` True applies pattern i whole from the start instead of along the dentist's path."""
         patterns = np.clip(np.atleast_2d(patterns), 0.0, 1.0)
         n = len(patterns)
+        direct = np.zeros(n, bool) if direct is None else np.asarray(direct, bool)
         control = np.empty((n, self.n_position + self.n_hold, 24))
         positioning = patterns.copy()
-        positioning[:, self.closers] = 0.0
+        positioning[np.ix_(~direct, self.closers)] = 0.0
         control[:, : self.n_position] = positioning[:, None, :]
         control[:, self.n_position :] = patterns[:, None, :]
         _, sensordata = rollout.rollout(self.model, self.datas, self.initial_state, control, persistent_pool=False)
@@ -166,7 +172,7 @@ class PatternSimulator:
             [self.condyles_mm[s][1] - last[:, 6 + 3 * i + 1] / MM for i, s in enumerate(("left", "right"))],
             axis=1,
         )
-        return {"d": incisor - self.icp_mm, "speed": speed, "travel": travel, "excitation": patterns}
+        return {"d": incisor - self.icp_mm, "speed": speed, "travel": travel, "excitation": patterns, "direct": direct}
 
 
 # -- objectives --------------------------------------------------------------------------------------------
@@ -208,9 +214,9 @@ def boundary_directions(n: int = N_BOUNDARY_DIRECTIONS) -> np.ndarray:
 # -- the search ----------------------------------------------------------------------------------------------
 @dataclass
 class SearchSettings:
-    population: int = 24
-    elites: int = 6
-    generations: int = 10
+    population: int = 16
+    elites: int = 4
+    generations: int = 12
     boundary_generations: int = 5
     initial_sigma: float = 0.25
     min_sigma: float = 0.02
@@ -220,27 +226,28 @@ class SearchSettings:
 
 def _cem(
     names: list[str],
-    starts: list[list[np.ndarray]],
+    starts: list[list[tuple[np.ndarray, bool]]],
     simulator: PatternSimulator,
     edge_mm: np.ndarray,
     settings: SearchSettings,
     generations: int,
     rng: np.random.Generator,
     archive: list[dict],
-) -> dict[str, tuple[float, np.ndarray, np.ndarray]]:
+) -> dict[str, tuple[float, np.ndarray, np.ndarray, bool]]:
     """Cross-entropy search, all objectives and starts batched into one rollout per generation."""
-    runs = [(name, s) for name, ss in zip(names, starts, strict=True) for s in ss]
-    means = np.array([s for _, s in runs])
+    runs = [(name, s, direct) for name, ss in zip(names, starts, strict=True) for s, direct in ss]
+    means = np.array([s for _, s, _ in runs])
+    direct = np.repeat(np.array([d for _, _, d in runs], bool), settings.population)
     sigmas = np.full_like(means, settings.initial_sigma)
-    best: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}
+    best: dict[str, tuple[float, np.ndarray, np.ndarray, bool]] = {}
     p = settings.population
     for _ in range(generations):
         noise = rng.standard_normal((len(runs), p, 24))
         cand = np.clip(means[:, None, :] + sigmas[:, None, :] * noise, 0.0, 1.0)
         cand[:, 0] = means  # keep the mean itself in the population (elitism)
-        sim = simulator.simulate(cand.reshape(-1, 24))
+        sim = simulator.simulate(cand.reshape(-1, 24), direct)
         archive.append(sim)
-        for r, (name, _) in enumerate(runs):
+        for r, (name, _, run_direct) in enumerate(runs):
             sl = slice(r * p, (r + 1) * p)
             part = {k: v[sl] for k, v in sim.items()}
             score = objective(name, part, edge_mm)
@@ -250,7 +257,7 @@ def _cem(
             sigmas[r] = np.maximum(0.7 * sigmas[r] + 0.3 * elite.std(axis=0), settings.min_sigma)
             top = order[0]
             if name not in best or score[top] > best[name][0]:
-                best[name] = (float(score[top]), part["excitation"][top].copy(), part["d"][top].copy())
+                best[name] = (float(score[top]), part["excitation"][top].copy(), part["d"][top].copy(), run_direct)
     return best
 
 
@@ -272,22 +279,25 @@ def compute_envelope(
     names = list(ENDPOINTS)
     starts = []
     for n in names:
-        s = [np.array(x, dtype=float) for x in HAND_SEEDS[n]]
+        # both paths for the seeds: a plan can make the dentist's path useless (e.g. no protruder is left that
+        # works with the closers silent) while the direct one still reaches, or the other way round
+        s = [(np.array(x, dtype=float), d) for x in HAND_SEEDS[n] for d in (False, True)]
         if seed_patterns and n in seed_patterns:
-            s.append(np.array(seed_patterns[n], dtype=float))
-        s += [rng.uniform(0.0, 0.5, 24) for _ in range(settings.random_starts)]
+            s += [(np.array(seed_patterns[n], dtype=float), False), (np.array(seed_patterns[n], dtype=float), True)]
+        s += [(rng.uniform(0.0, 0.5, 24), d) for _ in range(settings.random_starts) for d in (False, True)]
         starts.append(s)
     best = _cem(names, starts, sim, edge_mm, settings, settings.generations, rng, archive)
 
     # boundary: each direction starts from the best archived pattern in that direction
-    pool = {k: np.concatenate([a[k] for a in archive]) for k in ("d", "speed", "excitation")}
+    pool = {k: np.concatenate([a[k] for a in archive]) for k in ("d", "speed", "excitation", "direct")}
     dirs = boundary_directions()
     dnames = [f"dir:{v[0]:.6f},{v[1]:.6f},{v[2]:.6f}" for v in dirs]
     settled = pool["speed"] < 5.0
     dstarts = []
     for v in dirs:
         score = np.where(settled, pool["d"] @ v, -np.inf)
-        dstarts.append([pool["excitation"][int(np.argmax(score))]])
+        i = int(np.argmax(score))
+        dstarts.append([(pool["excitation"][i], bool(pool["direct"][i]))])
     dbest = _cem(dnames, dstarts, sim, edge_mm, settings, settings.boundary_generations, rng, archive)
 
     endpoints = {n: sim.icp_mm + best[n][2] for n in names}
@@ -296,6 +306,7 @@ def compute_envelope(
     e_reach_error_mm = float(np.linalg.norm(best["E"][2] - edge_mm))
     endpoints["E"] = sim.icp_mm + edge_mm
     excitations = {n: best[n][1] for n in names}
+    paths = {n: "direct" if best[n][3] else "closers-silent-first" for n in names}
     boundary = np.array([sim.icp_mm + dbest[n][2] for n in dnames])
     points = np.vstack([np.array(list(endpoints.values())), boundary])
     try:
@@ -311,7 +322,7 @@ def compute_envelope(
         icp_mm=sim.icp_mm,
         evaluations=sim.evaluations,
         seconds=time.perf_counter() - t0,
-        extra={"E_static_reach_error_mm": e_reach_error_mm},
+        extra={"E_static_reach_error_mm": e_reach_error_mm, "paths": paths},
     )
 
 
@@ -351,3 +362,26 @@ def _envelope_cached(model_hash: str, subject_json: str) -> Envelope:
 def envelope_for(subject: Subject) -> Envelope:
     """The envelope of a subject, cached by model hash (the reference's ships with the project)."""
     return _envelope_cached(subject.model_hash(), subject.to_json())
+
+
+def regenerate_reference() -> Envelope:
+    """Recompute the shipped reference envelope, seeded with the shipped patterns (so a rerun never loses an end
+    point it found before), and write app/sim/reference/envelope.json."""
+    from app.sim.reference import reference_subject
+
+    shipped = _shipped_reference_path()
+    seeds = None
+    if shipped.exists():
+        seeds = {k: np.array(v) for k, v in json.loads(shipped.read_text())["excitations"].items()}
+    env = compute_envelope(reference_subject(), seed_patterns=seeds)
+    shipped.write_text(json.dumps(env.to_dict(), indent=1) + "\n")
+    return env
+
+
+if __name__ == "__main__":
+    import sys
+
+    if sys.argv[1:] != ["--regenerate-reference"]:
+        sys.exit("usage: python -m app.sim.envelope --regenerate-reference")
+    e = regenerate_reference()
+    print(json.dumps({"seconds": round(e.seconds, 1), **e.to_dict()["displacements_mm"]}))

@@ -76,7 +76,8 @@ def test_pure_rotation_keeps_the_condyles_at_the_top_of_their_guides(subject, re
     jaw = JawPhysics(subject)
     pattern = reference.excitations["R"]
     positioning = pattern.copy()
-    positioning[:12] = 0
+    if reference.extra["paths"]["R"] != "direct":
+        positioning[:12] = 0  # the dentist's path: closers silent while positioning
     jaw.step(positioning, round(POSITION_S * 1000))
     jaw.step(pattern, 250)
     for side in ("left", "right"):
