@@ -81,6 +81,97 @@ def cmd_export_mjcf(args) -> int:
     return 0
 
 
+def _progress_bar(total_steps: int | None, minutes: float | None):
+    """A one-line progress bar on stderr for `posselt train` (steps, median distance, ETA)."""
+
+    def show(p) -> None:
+        if total_steps:
+            frac = min(1.0, p.steps / total_steps)
+        elif minutes:
+            frac = min(1.0, p.elapsed_s / (60 * minutes))
+        else:
+            frac = 0.0
+        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
+        median = (
+            "  –  "
+            if p.recent_median_final_distance_mm != p.recent_median_final_distance_mm
+            else (f"{p.recent_median_final_distance_mm:5.2f}")
+        )
+        best = f" best protocol {p.best_evaluation:.2f} mm" if p.best_evaluation is not None else ""
+        eta = f" ETA {p.eta_s / 60:4.1f} min" if p.eta_s is not None else ""
+        print(
+            f"\r[{bar}] {100 * frac:5.1f}% {p.steps:>8} steps  median {median} mm{best}{eta}   ",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return show
+
+
+def cmd_train(args) -> int:
+    from app.planner.training import train_plan, with_reward_weights
+
+    base, _, edits = subject_and_plan(args)
+    overrides = with_reward_weights(None, args.w_r, args.w_s)
+    trained = train_plan(
+        base,
+        edits,
+        out=Path(args.out),
+        recipe=args.recipe,
+        config_overrides=overrides,
+        seed=args.seed,
+        steps=args.steps,
+        minutes=args.minutes,
+        init_from=args.init_from,
+        progress=_progress_bar(args.steps, args.minutes),
+        checkpoint_path=Path(args.checkpoint) if args.checkpoint else None,
+        evaluate_every_steps=args.evaluate_every,
+    )
+    print(file=sys.stderr)
+    m = trained.metrics
+    print(f"policy {trained.policy_path}  (card {trained.card_path})")
+    print(
+        f"protocol: median {m['median_error_mm']:.2f} mm, mean {m['mean_error_mm']:.2f} mm, "
+        f"ROM {m['rom_percent']:.0f} %"
+    )
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from app.planner.protocol import run_protocol
+    from app.planner.training import baseline_policy_path
+    from app.rl.policy import Policy, PolicyError
+
+    base, _, edits = subject_and_plan(args)
+    path = Path(args.policy) if args.policy else baseline_policy_path(base)
+    try:
+        policy = Policy.load(path)
+    except PolicyError as exc:
+        raise CliError(f"--policy: {exc}") from exc
+    targets = None
+    if args.targets:
+        try:
+            targets = json.loads(Path(args.targets).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise CliError(f"--targets: {args.targets} is not a readable JSON list of [x, y, z]: {exc}") from exc
+    result = run_protocol(policy, subject=base, edits=edits, policy_id=path.name, seed=args.seed, targets_mm=targets)
+    m = result.metrics
+    if args.json:
+        print(json.dumps(m, indent=2))
+        return 0
+    print(f"policy {path.name} on {base.name} ({len(edits)} edit(s)), protocol v{m['protocol_version']}")
+    print(
+        f"  accuracy      {m['accuracy_per_mm']:.3f} /mm   (median {m['median_error_mm']:.2f} mm, "
+        f"mean {m['mean_error_mm']:.2f} mm)"
+    )
+    print(f"  efficiency    {m['metabolic_efficiency_per_n']:.4f} /N   (mean tension {m['mean_tension_n']:.1f} N)")
+    print(f"  agility       {m['agility_per_s']:.2f} /s    (mean reach time {m['mean_reach_time_s']:.3f} s)")
+    print(f"  range         {m['rom_percent']:.1f} %      ({m['rom_volume_mm3']:.0f} mm³)")
+    print(f"  symmetry      {m['symmetry']:.2f}")
+    return 0
+
+
 def cmd_run(args) -> int:
     from app.sim.reference import reference_subject
 
@@ -107,6 +198,31 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("-o", "--output", required=True, help="output folder")
     x.set_defaults(func=cmd_export_mjcf)
 
+    t = sub.add_parser("train", help="train (or warm-start) a brain for a subject (+ plan)")
+    t.add_argument("--subject", default="reference")
+    t.add_argument("--plan")
+    t.add_argument("--init-from", help="policy/checkpoint to start from, or 'baseline' (the subject's baseline)")
+    budget = t.add_mutually_exclusive_group(required=True)
+    budget.add_argument("--steps", type=int, help="env steps (all jaws together)")
+    budget.add_argument("--minutes", type=float, help="wall-clock minutes")
+    t.add_argument("--w-r", type=float, default=None, help="effort weight (default 0.5)")
+    t.add_argument("--w-s", type=float, default=None, help="symmetry weight (default 0)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--recipe", default="shipped", choices=["shipped", "paper"])
+    t.add_argument("--checkpoint", help="checkpoint file: written periodically, resumed when it exists")
+    t.add_argument("--evaluate-every", type=int, default=25_000, help="env steps between protocol evaluations")
+    t.add_argument("--out", required=True, help="policy file to write (its card goes beside it as .json)")
+    t.set_defaults(func=cmd_train)
+
+    v = sub.add_parser("evaluate", help="the five metrics of a brain on the fixed protocol (or your targets)")
+    v.add_argument("--policy", help="policy file (default: the subject's shipped baseline)")
+    v.add_argument("--subject", default="reference")
+    v.add_argument("--plan")
+    v.add_argument("--targets", help="JSON list of [x, y, z] (subject-frame mm), visited in order")
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--json", action="store_true")
+    v.set_defaults(func=cmd_evaluate)
+
     r = sub.add_parser("run", help="start Posselt on the embedded defaults")
     r.set_defaults(func=cmd_run)
     return p
@@ -116,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (CliError, EditError, SubjectError) as exc:
+    except (CliError, EditError, SubjectError, ValueError) as exc:
         print(f"posselt: error: {exc}", file=sys.stderr)
         return 2
 
