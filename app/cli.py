@@ -111,23 +111,26 @@ def _progress_bar(total_steps: int | None, minutes: float | None):
 
 def cmd_train(args) -> int:
     from app.planner.training import train_plan, with_reward_weights
+    from app.rl.train import TrainError
 
     base, _, edits = subject_and_plan(args)
-    overrides = with_reward_weights(None, args.w_r, args.w_s)
-    trained = train_plan(
-        base,
-        edits,
-        out=Path(args.out),
-        recipe=args.recipe,
-        config_overrides=overrides,
-        seed=args.seed,
-        steps=args.steps,
-        minutes=args.minutes,
-        init_from=args.init_from,
-        progress=_progress_bar(args.steps, args.minutes),
-        checkpoint_path=Path(args.checkpoint) if args.checkpoint else None,
-        evaluate_every_steps=args.evaluate_every,
-    )
+    try:
+        trained = train_plan(
+            base,
+            edits,
+            out=Path(args.out),
+            recipe=args.recipe,
+            config_overrides=with_reward_weights(None, args.w_r, args.w_s),
+            seed=args.seed,
+            steps=args.steps,
+            minutes=args.minutes,
+            init_from=args.init_from,
+            progress=_progress_bar(args.steps, args.minutes),
+            checkpoint_path=Path(args.checkpoint) if args.checkpoint else None,
+            evaluate_every_steps=args.evaluate_every,
+        )
+    except TrainError as exc:
+        raise CliError(str(exc)) from exc
     print(file=sys.stderr)
     m = trained.metrics
     print(f"policy {trained.policy_path}  (card {trained.card_path})")

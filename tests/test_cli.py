@@ -61,3 +61,43 @@ def test_export_mjcf_writes_a_model_mujoco_loads(tmp_path):
 @pytest.mark.parametrize("args", [["envelope", "--subject", "nobody"], ["export-mjcf"]])
 def test_usage_errors_exit_nonzero(args):
     assert posselt(*args).returncode == 2
+
+
+def test_train_then_evaluate_round_trip(tmp_path):
+    # a few hundred steps: the point is the plumbing (policy file, card, protocol), not the learning
+    out = tmp_path / "brain.pt"
+    trained = posselt("train", "--steps", "600", "--evaluate-every", "400", "--out", str(out))
+    assert trained.returncode == 0, trained.stderr
+    card = json.loads(out.with_suffix(".json").read_text())
+    assert card["model_hash"] == reference_subject().model_hash()
+    assert card["training"]["steps"] >= 600
+    evaluated = posselt("evaluate", "--policy", str(out), "--json")
+    assert evaluated.returncode == 0, evaluated.stderr
+    metrics = json.loads(evaluated.stdout)
+    for key in (
+        "median_error_mm",
+        "accuracy_per_mm",
+        "metabolic_efficiency_per_n",
+        "agility_per_s",
+        "rom_percent",
+        "symmetry",
+        "per_target",
+    ):
+        assert key in metrics
+    assert metrics["median_error_mm"] == pytest.approx(card["metrics"]["median_error_mm"])  # deterministic
+
+
+def test_evaluate_on_custom_targets_reports_each_one(tmp_path):
+    out = tmp_path / "brain.pt"
+    assert posselt("train", "--steps", "300", "--evaluate-every", "300", "--out", str(out)).returncode == 0
+    icp = reference_subject().incisor_mm
+    targets = tmp_path / "targets.json"
+    targets.write_text(json.dumps([[icp[0], icp[1], icp[2] - 5], [icp[0], icp[1], icp[2] - 10]]))
+    evaluated = posselt("evaluate", "--policy", str(out), "--targets", str(targets), "--json")
+    assert evaluated.returncode == 0, evaluated.stderr
+    assert len(json.loads(evaluated.stdout)["per_target"]) == 2
+
+
+def test_train_refuses_a_missing_warm_start_file(tmp_path):
+    out = posselt("train", "--steps", "100", "--init-from", str(tmp_path / "nope.pt"), "--out", str(tmp_path / "x.pt"))
+    assert out.returncode == 2 and "nope.pt" in out.stderr
