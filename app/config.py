@@ -13,3 +13,48 @@ def posselt_home() -> Path:
 
 def cache_dir() -> Path:
     return posselt_home() / "cache"
+
+
+# -- the planning service (app/store, app/jobs, app/api) ------------------------------------------------------
+
+
+def database_url() -> str:
+    """DATABASE_URL (PostgreSQL in production: postgresql+psycopg://user@host/db), else SQLite in POSSELT_HOME."""
+    url = os.environ.get("DATABASE_URL", "").strip()
+    if url:
+        # the bare scheme names a driver we do not ship; psycopg 3 is the one installed
+        if url.startswith("postgres://"):
+            url = "postgresql://" + url[len("postgres://") :]
+        if url.startswith("postgresql://"):
+            url = "postgresql+psycopg://" + url[len("postgresql://") :]
+        return url
+    return f"sqlite:///{posselt_home() / 'posselt.db'}"
+
+
+def executor() -> str:
+    """How workers run jobs: "local" (in the worker process) or "ray" (as Ray tasks on RAY_ADDRESS)."""
+    return os.environ.get("POSSELT_EXECUTOR", "local").strip().lower() or "local"
+
+
+def ray_address() -> str | None:
+    return os.environ.get("RAY_ADDRESS") or None
+
+
+def _float_env(name: str, default: float) -> float:
+    value = os.environ.get(name)
+    return float(value) if value else default
+
+
+def heartbeat_s() -> float:
+    """How often a worker writes a running job's heartbeat and progress, and checks for a cancel."""
+    return _float_env("POSSELT_HEARTBEAT_S", 2.0)
+
+
+def stale_after_s() -> float:
+    """A running job whose heartbeat is older than this is taken to have lost its worker and is requeued."""
+    return _float_env("POSSELT_STALE_AFTER_S", 30.0)
+
+
+def poll_s() -> float:
+    """How long an idle worker waits before looking for queued jobs again."""
+    return _float_env("POSSELT_POLL_S", 1.0)

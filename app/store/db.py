@@ -1,0 +1,121 @@
+"""Engines and sessions: SQLite in $POSSELT_HOME by default (WAL, busy timeout), PostgreSQL via DATABASE_URL.
+
+SQLite allows one writer at a time. A deferred transaction that reads and then writes can fail at once with
+"database is locked" (WAL cannot upgrade a stale read snapshot, and the busy timeout does not apply), so every
+session that may write begins with BEGIN IMMEDIATE and waits its turn; read-only sessions (`read_session`)
+begin deferred and never wait for writers.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+from app import config
+
+SQLITE_BUSY_TIMEOUT_MS = 30_000
+#: Connections kept open; beyond them the pool opens more rather than make a request wait for one: a
+#: request waiting for a connection that only another waiting request can give back would never finish.
+POOL_SIZE = 10
+
+
+def is_sqlite(engine_or_url) -> bool:
+    url = engine_or_url.url if isinstance(engine_or_url, Engine) else make_url(str(engine_or_url))
+    return url.get_backend_name() == "sqlite"
+
+
+def _sqlite_setup(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection, _record):
+        dbapi_connection.isolation_level = None  # we emit BEGIN ourselves (below)
+        cursor = dbapi_connection.cursor()
+        cursor.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
+        cursor.execute("PRAGMA journal_mode = WAL")
+        cursor.execute("PRAGMA synchronous = NORMAL")  # with WAL: durable at checkpoints, never corrupt
+        cursor.execute("PRAGMA foreign_keys = ON")
+        cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(connection):
+        mode = connection.get_execution_options().get("sqlite_begin", "IMMEDIATE")
+        connection.exec_driver_sql(f"BEGIN {mode}")
+
+
+_engines: dict[str, Engine] = {}
+
+
+def _make_engine(url: str) -> Engine:
+    if is_sqlite(url):
+        database = make_url(url).database
+        if database and database != ":memory:":
+            Path(database).parent.mkdir(parents=True, exist_ok=True)
+        engine = create_engine(
+            url,
+            connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000, "check_same_thread": False},
+            pool_size=POOL_SIZE,
+            max_overflow=-1,
+        )
+        _sqlite_setup(engine)
+        return engine
+    return create_engine(url, pool_pre_ping=True, pool_size=POOL_SIZE, max_overflow=-1)
+
+
+def get_engine(url: str | None = None) -> Engine:
+    """The engine for `url` (default: config.database_url()), one per URL per process."""
+    url = url or config.database_url()
+    engine = _engines.get(url)
+    if engine is None:
+        engine = _engines[url] = _make_engine(url)
+    return engine
+
+
+def forget_engine(url: str) -> None:
+    """Close one URL's pooled connections and drop its engine (tests that throw databases away)."""
+    engine = _engines.pop(url, None)
+    if engine is not None:
+        engine.dispose()
+
+
+def dispose_engines() -> None:
+    """Close every pooled connection and forget the engines (after a fork, and in tests that drop databases)."""
+    for engine in _engines.values():
+        engine.dispose()
+    _engines.clear()
+    _sessionmaker.cache_clear()
+
+
+@functools.cache
+def _sessionmaker(engine: Engine) -> sessionmaker[Session]:
+    return sessionmaker(bind=engine, expire_on_commit=False)
+
+
+def new_session(engine: Engine, *, read_only: bool = False) -> Session:
+    """A session on `engine`; read-only sessions begin deferred on SQLite (they never wait for a writer)."""
+    if read_only and is_sqlite(engine):
+        return Session(bind=engine.execution_options(sqlite_begin="DEFERRED"), expire_on_commit=False)
+    return _sessionmaker(engine)()
+
+
+@contextmanager
+def session_scope(engine: Engine | None = None, *, read_only: bool = False) -> Iterator[Session]:
+    """One transaction: committed when the block ends, rolled back if it raises."""
+    session = new_session(engine or get_engine(), read_only=read_only)
+    try:
+        yield session
+        if not read_only:  # a read-only transaction ends with close() (a rollback that keeps loaded objects)
+            session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    finally:
+        session.close()
+
+
+def read_session(engine: Engine | None = None):
+    return session_scope(engine, read_only=True)

@@ -1,0 +1,233 @@
+"""Results: trained policies (checkpoint files in the file store + provenance), evaluations (metrics +
+trajectories), envelopes of motion. Stored by the worker when a job finishes, read by the API.
+
+A training result is one dict per seed (what `app.planner.training.train_plan` returns):
+
+    {"seed": 0,
+     "policy_path": "/…/policy.pt",          # or "policy_bytes": b"…" (Ray tasks on another machine)
+     "training_config": {...}, "model_hash": "…", "code_version": "…",
+     "metrics": {...},                        # run_protocol(...).metrics
+     "trajectories": {...}}                   # ProtocolTrajectories.to_dict() (or "trajectories_path": JSON file)
+
+`store_training_results` writes each seed's Policy and Evaluation once per job: (job_id, seed) is unique in both
+tables, so a job that is retried after a crash can never store a second copy.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+from pathlib import Path
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.store import audit, files
+from app.store.access import team_visible
+from app.store.audit import Actor
+from app.store.errors import InvalidInput, NotFound
+from app.store.models import Envelope, Evaluation, Job, Policy
+
+TRAJECTORIES_MEDIA_TYPE = "application/json+gzip"
+POLICY_MEDIA_TYPE = "application/x-pytorch"
+
+
+def policy_snapshot(p: Policy) -> dict:
+    return {
+        "id": p.id,
+        "job_id": p.job_id,
+        "plan_id": p.plan_id,
+        "checkpoint_sha256": p.checkpoint_sha256,
+        "model_hash": p.model_hash,
+        "code_version": p.code_version,
+        "seed": p.seed,
+        "training_config": p.training_config,
+    }
+
+
+def evaluation_snapshot(e: Evaluation) -> dict:
+    return {
+        "id": e.id,
+        "job_id": e.job_id,
+        "plan_id": e.plan_id,
+        "policy_id": e.policy_id,
+        "model_hash": e.model_hash,
+        "seed": e.seed,
+        "metrics": e.metrics,
+        "trajectories_sha256": e.trajectories_sha256,
+    }
+
+
+def _required(result: dict, key: str, index: int):
+    if key not in result:
+        raise InvalidInput(f"results[{index}].{key}: missing from the training result", field=f"results[{index}].{key}")
+    return result[key]
+
+
+def store_trajectories(session: Session, trajectories: dict) -> str:
+    data = gzip.compress(json.dumps(trajectories, separators=(",", ":")).encode(), mtime=0)
+    return files.store_bytes(session, data, TRAJECTORIES_MEDIA_TYPE)
+
+
+def store_evaluation(
+    session: Session,
+    actor: Actor,
+    *,
+    job: Job | None,
+    team_id: int | None,
+    plan_id: int | None,
+    policy_id: int | None,
+    seed: int,
+    metrics: dict,
+    trajectories: dict | None,
+    model_hash: str,
+    code_version: str,
+    protocol_version: str | None = None,
+) -> Evaluation:
+    evaluation = Evaluation(
+        team_id=team_id,
+        plan_id=plan_id,
+        policy_id=policy_id,
+        job_id=job.id if job is not None else None,
+        model_hash=model_hash,
+        protocol_version=str(protocol_version or metrics.get("protocol_version", "")),
+        code_version=str(code_version),
+        seed=int(seed),
+        metrics=json.loads(json.dumps(metrics, allow_nan=True)),
+        trajectories_sha256=store_trajectories(session, trajectories) if trajectories is not None else None,
+    )
+    session.add(evaluation)
+    session.flush()
+    audit.record(
+        session, actor, "evaluation.create", "evaluation", evaluation.id, after=evaluation_snapshot(evaluation)
+    )
+    return evaluation
+
+
+def store_training_results(session: Session, actor: Actor, job: Job, results: list[dict]) -> dict:
+    """Store each seed's policy and evaluation (in the caller's transaction); returns the ids stored."""
+    if not isinstance(results, list):
+        raise InvalidInput("results: the training function must return a list (one dict per seed)", field="results")
+    stored = []
+    for i, result in enumerate(results):
+        seed = int(_required(result, "seed", i))
+        existing = session.scalar(select(Policy).where(Policy.job_id == job.id, Policy.seed == seed))
+        if existing is not None:  # stored by an earlier attempt whose completion was lost: keep that one
+            evaluation = session.scalar(select(Evaluation).where(Evaluation.job_id == job.id, Evaluation.seed == seed))
+            stored.append({"seed": seed, "policy_id": existing.id, "evaluation_id": evaluation and evaluation.id})
+            continue
+        if "policy_bytes" in result:
+            sha = files.store_bytes(session, result["policy_bytes"], POLICY_MEDIA_TYPE)
+        else:
+            sha = files.store_file(session, Path(_required(result, "policy_path", i)), POLICY_MEDIA_TYPE)
+        model_hash = str(_required(result, "model_hash", i))
+        code_version = str(result.get("code_version", ""))
+        policy = Policy(
+            team_id=job.team_id,
+            plan_id=job.plan_id,
+            job_id=job.id,
+            checkpoint_sha256=sha,
+            training_config=json.loads(json.dumps(result.get("training_config", {}), default=str)),
+            model_hash=model_hash,
+            code_version=code_version,
+            seed=seed,
+        )
+        session.add(policy)
+        session.flush()
+        audit.record(session, actor, "policy.create", "policy", policy.id, after=policy_snapshot(policy))
+        trajectories = result.get("trajectories")
+        if trajectories is None and result.get("trajectories_path"):
+            trajectories = json.loads(Path(result["trajectories_path"]).read_text())
+        evaluation = store_evaluation(
+            session,
+            actor,
+            job=job,
+            team_id=job.team_id,
+            plan_id=job.plan_id,
+            policy_id=policy.id,
+            seed=seed,
+            metrics=_required(result, "metrics", i),
+            trajectories=trajectories,
+            model_hash=str(result["metrics"].get("model_hash", model_hash)),
+            code_version=str(result["metrics"].get("code_version", code_version)),
+        )
+        stored.append({"seed": seed, "policy_id": policy.id, "evaluation_id": evaluation.id})
+    return {"stored": stored}
+
+
+# -- reading --------------------------------------------------------------------------------------------------
+def get_policy(session: Session, actor: Actor, policy_id: int) -> Policy:
+    row = session.scalar(select(Policy).where(Policy.id == policy_id, team_visible(actor, Policy.team_id, shared=True)))
+    if row is None:
+        raise NotFound(f"policy {policy_id}: not found")
+    return row
+
+
+def get_evaluation(session: Session, actor: Actor, evaluation_id: int) -> Evaluation:
+    row = session.scalar(
+        select(Evaluation).where(Evaluation.id == evaluation_id, team_visible(actor, Evaluation.team_id, shared=True))
+    )
+    if row is None:
+        raise NotFound(f"evaluation {evaluation_id}: not found")
+    return row
+
+
+def list_evaluations(
+    session: Session, actor: Actor, *, plan_id: int | None = None, limit: int = 50, offset: int = 0
+) -> tuple[list[Evaluation], int]:
+    where = [team_visible(actor, Evaluation.team_id, shared=True)]
+    if plan_id is not None:
+        where.append(Evaluation.plan_id == plan_id)
+    total = session.scalar(select(func.count(Evaluation.id)).where(*where)) or 0
+    rows = session.scalars(select(Evaluation).where(*where).order_by(Evaluation.id).limit(limit).offset(offset))
+    return list(rows), total
+
+
+def load_trajectories(evaluation: Evaluation) -> dict:
+    if evaluation.trajectories_sha256 is None:
+        raise NotFound(f"evaluation {evaluation.id}: no trajectories were stored")
+    return json.loads(gzip.decompress(files.read_bytes(evaluation.trajectories_sha256)))
+
+
+def policy_path(policy: Policy) -> Path:
+    path = files.blob_path(policy.checkpoint_sha256)
+    if not path.exists():
+        raise NotFound(f"policy {policy.id}: its checkpoint is missing from the file store")
+    return path
+
+
+# -- envelopes ------------------------------------------------------------------------------------------------
+def stored_envelope(session: Session, model_hash: str) -> dict | None:
+    row = session.scalar(select(Envelope).where(Envelope.model_hash == model_hash))
+    return row.data if row is not None else None
+
+
+def store_envelope(session: Session, actor: Actor, data: dict, job: Job | None = None) -> Envelope:
+    row = session.scalar(select(Envelope).where(Envelope.model_hash == data["model_hash"]))
+    if row is not None:
+        return row
+    row = Envelope(model_hash=data["model_hash"], data=data, job_id=job.id if job is not None else None)
+    session.add(row)
+    session.flush()
+    audit.record(session, actor, "envelope.create", "envelope", row.id, after={"model_hash": row.model_hash})
+    return row
+
+
+def cached_envelope(model) -> dict | None:
+    """The envelope of an app.sim subject if the simulator already has it (shipped or cached on disk),
+    without computing one (that takes minutes: it is a job)."""
+    from app.sim import envelope as sim_envelope
+
+    model_hash = model.model_hash()
+    candidates = [sim_envelope._shipped_reference_path(), sim_envelope._cache_path(model_hash)]
+    for path in candidates:
+        if path.exists():
+            data = json.loads(path.read_text())
+            if data.get("model_hash") == model_hash and data.get("algorithm_version") == sim_envelope.ALGORITHM_VERSION:
+                return data
+    return None
+
+
+def envelope_for_model(session: Session, model) -> dict | None:
+    """The envelope of a model if one exists: stored in the database, else in the simulator's cache."""
+    return stored_envelope(session, model.model_hash()) or cached_envelope(model)

@@ -1,0 +1,124 @@
+"""Subjects: pseudonymous jaws (a code, never a name) with their model JSON, hash and meshes, per team.
+
+The reference subject is seeded shared (team NULL): every signed-in user can plan on it. Importing a patient's
+subject (meshes + landmarks) is the importer's job (app/subjects, a later issue); this module stores what
+it produces.
+"""
+
+from __future__ import annotations
+
+import functools
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.sim.anatomy import Subject as SubjectModel
+from app.store import audit, files
+from app.store.access import team_visible
+from app.store.audit import Actor
+from app.store.errors import NotFound
+from app.store.models import Subject, SubjectMesh
+
+REFERENCE_CODE = "reference"
+
+
+def subject_snapshot(row: Subject) -> dict:
+    return {"id": row.id, "code": row.code, "team_id": row.team_id, "model_hash": row.model_hash, "notes": row.notes}
+
+
+@functools.lru_cache(maxsize=64)
+def _model_from_json(model_json: str) -> SubjectModel:
+    return SubjectModel.from_json(model_json)
+
+
+def model_of(row: Subject) -> SubjectModel:
+    """The app.sim subject a row holds (parsed once per distinct JSON per process)."""
+    return _model_from_json(row.model_json)
+
+
+def ensure_reference_subject(session: Session) -> Subject:
+    """The shared reference subject of this code version (inserted if missing; older versions are kept)."""
+    from app.sim.reference import reference_subject
+
+    model = reference_subject()
+    model_hash = model.model_hash()
+    row = session.scalar(
+        select(Subject).where(
+            Subject.code == REFERENCE_CODE, Subject.team_id.is_(None), Subject.model_hash == model_hash
+        )
+    )
+    if row is None:
+        row = Subject(
+            code=REFERENCE_CODE,
+            team_id=None,
+            model_json=model.to_json(),
+            model_hash=model_hash,
+            source="reference",
+            notes="Abdi et al. 2020 reference jaw (shared with every team)",
+        )
+        session.add(row)
+        session.flush()
+        audit.record(session, Actor.system("seed"), "subject.seed", "subject", row.id, after=subject_snapshot(row))
+    return row
+
+
+def list_subjects(
+    session: Session, actor: Actor, *, code: str | None = None, limit: int = 50, offset: int = 0
+) -> tuple[list[Subject], int]:
+    where = [team_visible(actor, Subject.team_id, shared=True)]
+    if code:
+        where.append(Subject.code == code)
+    total = session.scalar(select(func.count(Subject.id)).where(*where)) or 0
+    rows = session.scalars(select(Subject).where(*where).order_by(Subject.id).limit(limit).offset(offset))
+    return list(rows), total
+
+
+def get_subject(session: Session, actor: Actor, subject_id: int) -> Subject:
+    row = session.scalar(
+        select(Subject).where(Subject.id == subject_id, team_visible(actor, Subject.team_id, shared=True))
+    )
+    if row is None:
+        raise NotFound(f"subject {subject_id}: not found")
+    return row
+
+
+# -- meshes ---------------------------------------------------------------------------------------------------
+MESH_MEDIA_TYPE = "model/stl"
+
+
+def mesh_shas(session: Session, row: Subject) -> dict[str, str]:
+    """body → sha256 of its mesh (STL, subject-frame mm) in the file store."""
+    rows = session.scalars(select(SubjectMesh).where(SubjectMesh.subject_id == row.id).order_by(SubjectMesh.body))
+    return {m.body: m.file_sha256 for m in rows}
+
+
+def store_meshes(session: Session, actor: Actor, row: Subject, meshes: dict[str, bytes]) -> dict[str, str]:
+    """Put each body's STL bytes in the file store and link them to the subject (bodies already linked stay)."""
+    have = mesh_shas(session, row)
+    for body, data in sorted(meshes.items()):
+        if body in have:
+            continue
+        sha = files.store_bytes(session, data, MESH_MEDIA_TYPE)
+        session.add(SubjectMesh(subject_id=row.id, body=body, file_sha256=sha))
+        have[body] = sha
+    session.flush()
+    audit.record(session, actor, "subject.meshes", "subject", row.id, detail={"meshes": have})
+    return have
+
+
+def ensure_reference_meshes(session: Session) -> dict[str, str]:
+    """The reference subject's procedural meshes in the file store (made once: a few seconds)."""
+    row = ensure_reference_subject(session)
+    have = mesh_shas(session, row)
+    if have:
+        return have
+    import io
+
+    from app.sim.reference.procedural import procedural_meshes
+
+    meshes = {}
+    for body, mesh in procedural_meshes(model_of(row)).items():
+        buffer = io.BytesIO()
+        mesh.export(buffer, file_type="stl")
+        meshes[body] = buffer.getvalue()
+    return store_meshes(session, Actor.system("seed"), row, meshes)
