@@ -1,0 +1,2 @@
+"""Long work: the database job queue (queue), job kinds (kinds), workers (worker), where jobs run (executors:
+local or Ray), and the services that queue jobs (submit, sweeps)."""

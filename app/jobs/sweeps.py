@@ -1,0 +1,133 @@
+"""Sweeps: a grid over the reward weights w_r and w_s and seeds on one plan — one training job per grid point
+and seed — read back as one result table (per (w_r, w_s): each metric's mean ± sd over seeds)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import math
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.jobs.kinds import validate_training
+from app.jobs.submit import queue_training
+from app.planner.plans import COMPARED_METRICS, get_plan, summarize
+from app.store import audit
+from app.store.access import require_write, team_visible
+from app.store.audit import Actor
+from app.store.errors import InvalidInput, NotFound
+from app.store.models import Evaluation, Job, Sweep
+
+MAX_SWEEP_JOBS = 200
+
+
+def _weights(values, field: str) -> list[float]:
+    if not isinstance(values, list) or not 1 <= len(values) <= 20:
+        raise InvalidInput(f"{field}: a list of 1–20 weights", field=field)
+    out = []
+    for i, v in enumerate(values):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+            raise InvalidInput(f"{field}[{i}]: a finite number ≥ 0, got {v!r}", field=f"{field}[{i}]")
+        out.append(float(v))
+    if len(set(out)) != len(out):
+        raise InvalidInput(f"{field}: each value at most once", field=field)
+    return out
+
+
+def sweep_snapshot(sweep: Sweep) -> dict:
+    return {"id": sweep.id, "plan_id": sweep.plan_id, "grid": sweep.grid, "budget": sweep.budget}
+
+
+def create_sweep(
+    session: Session,
+    actor: Actor,
+    *,
+    plan_id: int,
+    w_r: list,
+    w_s: list,
+    seeds: list,
+    total_steps: int | None = None,
+    minutes: float | None = None,
+    w_u: float | None = None,
+    warm_start: bool = True,
+) -> tuple[Sweep, list[Job]]:
+    require_write(actor)
+    plan = get_plan(session, actor, plan_id)
+    grid_r, grid_s = _weights(w_r, "w_r"), _weights(w_s, "w_s")
+    budget = {k: v for k, v in {"total_steps": total_steps, "minutes": minutes}.items() if v is not None}
+    check = validate_training({"seeds": seeds, "warm_start": warm_start, **budget})  # seeds and budget
+    n_jobs = len(grid_r) * len(grid_s) * len(check["seeds"])
+    if n_jobs > MAX_SWEEP_JOBS:
+        raise InvalidInput(f"w_r × w_s × seeds makes {n_jobs} jobs; at most {MAX_SWEEP_JOBS}", field="seeds")
+    sweep = Sweep(
+        team_id=plan.team_id,
+        plan_id=plan.id,
+        grid={"w_r": grid_r, "w_s": grid_s, "seeds": check["seeds"], "w_u": w_u},
+        budget={**budget, "warm_start": warm_start},
+        created_by=actor.user_id,
+    )
+    session.add(sweep)
+    session.flush()
+    audit.record(session, actor, "sweep.create", "sweep", sweep.id, after=sweep_snapshot(sweep))
+    jobs: list[Job] = []
+    for r, s in itertools.product(grid_r, grid_s):
+        weights = {"w_r": r, "w_s": s} | ({"w_u": float(w_u)} if w_u is not None else {})
+        request = {"seeds": check["seeds"], "reward_weights": weights, "warm_start": warm_start, **budget}
+        jobs += queue_training(session, actor, plan.id, request, sweep_id=sweep.id)
+    return sweep, jobs
+
+
+def get_sweep(session: Session, actor: Actor, sweep_id: int) -> Sweep:
+    sweep = session.scalar(select(Sweep).where(Sweep.id == sweep_id, team_visible(actor, Sweep.team_id)))
+    if sweep is None:
+        raise NotFound(f"sweep {sweep_id}: not found")
+    return sweep
+
+
+def sweep_table(session: Session, actor: Actor, sweep_id: int) -> dict:
+    """One row per (w_r, w_s): its jobs' states and each metric's mean ± sd over the seeds finished so far."""
+    sweep = get_sweep(session, actor, sweep_id)
+    jobs = list(session.scalars(select(Job).where(Job.sweep_id == sweep.id).order_by(Job.id)))
+    evaluations = {
+        e.job_id: e for e in session.scalars(select(Evaluation).where(Evaluation.job_id.in_([j.id for j in jobs])))
+    }
+    rows = []
+    for r, s in itertools.product(sweep.grid["w_r"], sweep.grid["w_s"]):
+        cell = [j for j in jobs if j.spec.get("reward_weights", {}).get("w_r") == r
+                and j.spec.get("reward_weights", {}).get("w_s") == s]  # fmt: skip
+        evals = [evaluations[j.id] for j in cell if j.id in evaluations]
+        rows.append({
+            "w_r": r, "w_s": s,
+            "jobs": [{"id": j.id, "seed": j.spec["seeds"][0], "state": j.state} for j in cell],
+            "seeds_done": len(evals),
+            "metrics": {m: summarize([e.metrics.get(m) for e in evals]) for m in COMPARED_METRICS},
+        })  # fmt: skip
+    states = [j.state for j in jobs]
+    return {
+        "sweep_id": sweep.id,
+        "plan_id": sweep.plan_id,
+        "grid": sweep.grid,
+        "budget": sweep.budget,
+        "jobs_total": len(jobs),
+        "jobs_by_state": {st: states.count(st) for st in sorted(set(states))},
+        "rows": rows,
+    }
+
+
+def sweep_csv(table: dict) -> str:
+    out = io.StringIO()
+    writer = csv.writer(out)
+    metrics = list(COMPARED_METRICS)
+    writer.writerow(
+        ["w_r", "w_s", "seeds_done", *itertools.chain.from_iterable((f"{m}_mean", f"{m}_sd") for m in metrics)]
+    )
+    for row in table["rows"]:
+        cells = []
+        for m in metrics:
+            summary = row["metrics"][m]
+            cells += ["" if summary["mean"] is None else f"{summary['mean']:.6g}",
+                      "" if summary["sd"] is None else f"{summary['sd']:.6g}"]  # fmt: skip
+        writer.writerow([row["w_r"], row["w_s"], row["seeds_done"], *cells])
+    return out.getvalue()
