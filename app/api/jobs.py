@@ -1,0 +1,134 @@
+"""Jobs: status with progress (polling, or Server-Sent Events), logs, cancel; admins queue selftest jobs."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from typing import Annotated
+
+from fastapi import APIRouter, Header, Path, Query, Request
+from fastapi.responses import StreamingResponse
+from starlette.concurrency import run_in_threadpool
+
+from app.api import present, schemas
+from app.api.deps import DB, Paging, Principal, json_with_etag, page
+from app.jobs import queue, submit
+from app.store.db import read_session
+from app.store.models import JOB_STATES, TERMINAL_JOB_STATES
+
+router = APIRouter(tags=["jobs"])
+IdPath = Annotated[int, Path(ge=1, le=2**31 - 1)]
+SSE_POLL_S = 1.0
+SSE_KEEPALIVE_S = 15.0
+SSE_MAX_S = 3600.0  # a client reconnects (with Last-Event-ID) after an hour
+
+
+@router.get("/jobs", response_model=schemas.Page[schemas.JobOut])
+async def list_jobs(
+    request: Request,
+    actor: Principal,
+    session: DB,
+    paging: Paging,
+    state: Annotated[str | None, Query(pattern="^(" + "|".join(JOB_STATES) + ")$")] = None,
+    kind: Annotated[str | None, Query(max_length=32)] = None,
+    plan_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+    sweep_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+):
+    rows, total = queue.list_jobs(
+        session,
+        actor,
+        state=state,
+        kind=kind,
+        plan_id=plan_id,
+        sweep_id=sweep_id,
+        limit=paging.limit,
+        offset=paging.offset,
+    )
+    return json_with_etag(request, page([present.job_out(j) for j in rows], total, paging))
+
+
+@router.post("/jobs", response_model=schemas.JobOut, status_code=202)
+def create_job(body: schemas.JobCreate, actor: Principal, session: DB):
+    """Admins: queue a job by kind (e.g. `selftest` with {"steps": 20, "step_s": 0.1} to check the workers)."""
+    job = submit.queue_job(session, actor, body.kind, body.spec, max_attempts=body.max_attempts)
+    return present.job_out(job)
+
+
+@router.get("/jobs/{job_id}", response_model=schemas.JobOut)
+async def get_job(job_id: IdPath, request: Request, actor: Principal, session: DB):
+    """State and progress: percent, steps, current median error (mm), ETA (s)."""
+    return json_with_etag(request, present.job_out(queue.get_job(session, actor, job_id)))
+
+
+@router.post("/jobs/{job_id}/cancel", response_model=schemas.JobOut)
+def cancel_job(job_id: IdPath, actor: Principal, session: DB):
+    """A queued job is cancelled at once; a running one stops within a few seconds (at its next heartbeat)."""
+    return present.job_out(queue.request_cancel(session, actor, job_id))
+
+
+@router.get("/jobs/{job_id}/logs", response_model=list[schemas.JobLogOut])
+async def job_logs(
+    job_id: IdPath,
+    actor: Principal,
+    session: DB,
+    after_id: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 500,
+):
+    return [
+        schemas.JobLogOut.model_validate(r)
+        for r in queue.job_logs(session, actor, job_id, after_id=after_id, limit=limit)
+    ]
+
+
+def _sse(event: str, data, event_id: int | None = None) -> str:
+    head = f"id: {event_id}\n" if event_id is not None else ""
+    return f"{head}event: {event}\ndata: {json.dumps(data, default=str)}\n\n"
+
+
+@router.get(
+    "/jobs/{job_id}/events",
+    response_class=StreamingResponse,
+    responses={200: {"content": {"text/event-stream": {}}}},
+)
+async def job_events(
+    job_id: IdPath,
+    request: Request,
+    actor: Principal,
+    session: DB,
+    last_event_id: Annotated[int | None, Header(ge=0, le=2**31 - 1)] = None,
+):
+    """Server-Sent Events: `job` (state + progress, whenever it changes), `log` (each new log line; its id is
+    the line's, so a reconnect with Last-Event-ID resumes after it) and `end` when the job is finished."""
+    await run_in_threadpool(queue.get_job, session, actor, job_id)  # 404 before the stream starts
+    engine = request.app.state.engine
+
+    def snapshot(after_id: int):
+        with read_session(engine) as s:
+            job = queue.get_job(s, actor, job_id)
+            lines = queue.job_logs(s, actor, job_id, after_id=after_id, limit=200)
+            return present.job_out(job).model_dump(mode="json"), [schemas.JobLogOut.model_validate(r) for r in lines]
+
+    async def stream():
+        after_id, last_job, started, last_sent = last_event_id or 0, None, time.monotonic(), time.monotonic()
+        yield "retry: 2000\n\n"
+        while time.monotonic() - started < SSE_MAX_S:
+            if await request.is_disconnected():
+                return
+            job, lines = await run_in_threadpool(snapshot, after_id)
+            for line in lines:
+                yield _sse("log", line.model_dump(mode="json"), line.id)
+                after_id = line.id
+            state = {k: job[k] for k in ("state", "progress", "attempts", "error", "cancel_requested", "result")}
+            if state != last_job:
+                yield _sse("job", job)
+                last_job, last_sent = state, time.monotonic()
+            if job["state"] in TERMINAL_JOB_STATES:
+                yield _sse("end", {"state": job["state"]})
+                return
+            if time.monotonic() - last_sent > SSE_KEEPALIVE_S:
+                yield ": keep-alive\n\n"
+                last_sent = time.monotonic()
+            await asyncio.sleep(SSE_POLL_S)
+
+    return StreamingResponse(stream(), media_type="text/event-stream", headers={"X-Accel-Buffering": "no"})

@@ -1,0 +1,89 @@
+"""The FastAPI app factory: routes under /api/v1, OpenAPI at /api/v1/openapi.json with its UI at /docs.
+
+On start-up the app checks that the database schema is current (`posselt db upgrade` otherwise) and seeds
+the shared reference subject.
+"""
+
+from __future__ import annotations
+
+import logging
+from contextlib import asynccontextmanager
+
+from fastapi import APIRouter, FastAPI, Request
+from fastapi.responses import JSONResponse
+from sqlalchemy import text
+
+import app as app_package
+from app.api import accounts, errors, jobs, plans, results, schemas, subjects
+from app.api.deps import ActorCache
+from app.api.middleware import DEFAULT_MAX_BODY_BYTES, BodyLimit, SecurityHeaders
+from app.store import migrate
+from app.store.db import get_engine, read_session, session_scope
+from app.store.subjects import ensure_reference_subject
+
+API_PREFIX = "/api/v1"
+log = logging.getLogger("posselt.api")
+
+
+def create_app(
+    database_url: str | None = None,
+    *,
+    max_body_bytes: int = DEFAULT_MAX_BODY_BYTES,
+    login_limiter: accounts.LoginLimiter | None = None,
+    auth_cache_s: float = 2.0,
+) -> FastAPI:
+    engine = get_engine(database_url)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI):
+        migrate.check_current(engine)
+        with session_scope(engine) as session:
+            ensure_reference_subject(session)
+        yield
+
+    api = FastAPI(
+        title="Posselt",
+        version=app_package.__version__,
+        description="Clinical what-if planner for the jaw: subjects, plans, training jobs, results, comparisons.",
+        openapi_url=f"{API_PREFIX}/openapi.json",
+        docs_url="/docs",
+        redoc_url=None,
+        lifespan=lifespan,
+    )
+    api.state.engine = engine
+    api.state.login_limiter = login_limiter or accounts.LoginLimiter()
+    api.state.actor_cache = ActorCache(auth_cache_s)
+    errors.install(api)
+
+    @api.exception_handler(accounts.TooManyAttempts)
+    async def _too_many(_request: Request, exc: accounts.TooManyAttempts):
+        wait = max(1, int(exc.retry_after_s + 0.999))
+        return JSONResponse(
+            status_code=429,
+            content={"detail": f"too many failed logins; try again in {wait} s"},
+            headers={"Retry-After": str(wait)},
+        )
+
+    v1 = APIRouter(prefix=API_PREFIX)
+
+    @v1.get("/health", response_model=schemas.Health, tags=["health"], responses={503: {}})
+    async def health():
+        """Liveness and database reachability; needs no sign-in."""
+        try:
+            with read_session(engine) as session:
+                revision = session.execute(text("SELECT version_num FROM alembic_version")).scalar()
+        except Exception as exc:  # the database is down: say so, without details
+            log.warning("health: database unreachable: %s", exc)
+            return JSONResponse(
+                status_code=503,
+                content={"status": "degraded", "database": "unreachable", "schema_revision": None,
+                         "version": app_package.__version__},
+            )  # fmt: skip
+        return schemas.Health(status="ok", database="ok", schema_revision=revision, version=app_package.__version__)
+
+    for module in (accounts, subjects, plans, jobs, results):
+        v1.include_router(module.router)
+    api.include_router(v1)
+    api.add_middleware(BodyLimit, max_bytes=max_body_bytes)
+    api.add_middleware(SecurityHeaders)
+    return api

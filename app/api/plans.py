@@ -1,0 +1,189 @@
+"""Plans: CRUD with edit validation (422 naming the field), versions and diffs, envelope, MJCF download,
+training jobs and results."""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from typing import Annotated
+
+from fastapi import APIRouter, Header, Path, Query, Request
+from fastapi.responses import JSONResponse, Response
+
+from app.api import present, schemas
+from app.api.deps import DB, Paging, Principal, etag_of, json_with_etag, page, render
+from app.jobs import submit
+from app.planner import plans
+from app.store import files, results, subjects
+from app.store.errors import Conflict
+
+router = APIRouter(tags=["plans"])
+IdPath = Annotated[int, Path(ge=1, le=2**31 - 1)]
+
+
+def _detail(session, plan) -> schemas.PlanOut:
+    return present.plan_out(plan, frozen=plans.has_results(session, plan.id))
+
+
+@router.get("/plans", response_model=schemas.Page[schemas.PlanOut])
+async def list_plans(
+    request: Request,
+    actor: Principal,
+    session: DB,
+    paging: Paging,
+    subject_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+    name: Annotated[str | None, Query(max_length=200, description="part of the name, any case")] = None,
+    include_archived: bool = False,
+    all_versions: Annotated[bool, Query(description="every version, not only the latest of each plan")] = False,
+):
+    rows, total = plans.list_plans(
+        session,
+        actor,
+        subject_id=subject_id,
+        name_contains=name,
+        include_archived=include_archived,
+        latest_only=not all_versions,
+        limit=paging.limit,
+        offset=paging.offset,
+    )
+    return json_with_etag(request, page([present.plan_out(p) for p in rows], total, paging))
+
+
+@router.post("/plans", response_model=schemas.PlanOut, status_code=201)
+def create_plan(body: schemas.PlanCreate, actor: Principal, session: DB):
+    """A plan: ordered edits on a subject (`parent_id`: the plan this is a variant of). Every edit is checked
+    against the subject; a bad one is a 422 whose `field` names it (`edits[1].offset_mm`)."""
+    plan = plans.create_plan(
+        session,
+        actor,
+        subject_id=body.subject_id,
+        name=body.name,
+        edits=body.edits,
+        notes=body.notes,
+        parent_id=body.parent_id,
+    )
+    return _detail(session, plan)
+
+
+@router.get("/plans/{plan_id}", response_model=schemas.PlanOut)
+async def get_plan(plan_id: IdPath, request: Request, actor: Principal, session: DB):
+    return json_with_etag(request, _detail(session, plans.get_plan(session, actor, plan_id)))
+
+
+@router.patch("/plans/{plan_id}", response_model=schemas.PlanChanged, responses={409: {}, 412: {}})
+def update_plan(
+    plan_id: IdPath,
+    body: schemas.PlanUpdate,
+    actor: Principal,
+    session: DB,
+    if_match: Annotated[str | None, Header(description="the ETag from GET /plans/{id}: refuse if it changed")] = None,
+):
+    """Change name, notes or edits. A plan with results is frozen: the change makes a new version (the reply
+    says `new_version: true` and carries it); a plan without results changes in place."""
+    if if_match is not None:
+        current = plans.get_plan(session, actor, plan_id)
+        if if_match.strip() != "*" and if_match.strip() != etag_of(render(_detail(session, current))):
+            return JSONResponse(status_code=412, content={"detail": f"plan {plan_id} changed since you read it"})
+    plan, new_version = plans.update_plan(session, actor, plan_id, name=body.name, notes=body.notes, edits=body.edits)
+    return schemas.PlanChanged(plan=_detail(session, plan), new_version=new_version)
+
+
+@router.delete("/plans/{plan_id}", response_model=schemas.PlanOut)
+def archive_plan(plan_id: IdPath, actor: Principal, session: DB):
+    """Archive (nothing is deleted: the plan leaves the lists, stays readable by id, and keeps its results)."""
+    return _detail(session, plans.archive_plan(session, actor, plan_id))
+
+
+@router.get("/plans/{plan_id}/versions", response_model=list[schemas.PlanOut])
+async def plan_versions(plan_id: IdPath, request: Request, actor: Principal, session: DB):
+    return json_with_etag(request, [present.plan_out(p) for p in plans.plan_versions(session, actor, plan_id)])
+
+
+@router.get("/plans/{plan_id}/diff")
+async def diff_plan(
+    plan_id: IdPath,
+    request: Request,
+    actor: Principal,
+    session: DB,
+    against: Annotated[
+        int | None, Query(ge=1, le=2**31 - 1, description="the other plan (default: the previous version)")
+    ] = None,
+):
+    """What changes from `against` (default: this plan's previous version) to this plan, edit by edit."""
+    plan = plans.get_plan(session, actor, plan_id)
+    other_id = against if against is not None else plan.previous_version_id
+    if other_id is None:
+        raise Conflict(f"plan {plan_id} is a first version; name another plan with ?against=", field="against")
+    return json_with_etag(request, plans.diff_plans(plans.get_plan(session, actor, other_id), plan))
+
+
+@router.get("/plans/{plan_id}/envelope", responses={404: {}})
+def plan_envelope(plan_id: IdPath, request: Request, actor: Principal, session: DB):
+    """The envelope of motion of the subject after this plan's edits (subject-frame mm)."""
+    plan = plans.get_plan(session, actor, plan_id)
+    _, edited, _ = plans.edited_model(session, actor, plan)
+    data = results.envelope_for_model(session, edited)
+    if data is None:
+        return JSONResponse(
+            status_code=404,
+            content={"detail": f"the envelope of plan {plan_id} is not computed yet; "
+                     f"POST /api/v1/plans/{plan_id}/envelope queues it (minutes)"},
+        )  # fmt: skip
+    return json_with_etag(request, data)
+
+
+@router.post("/plans/{plan_id}/envelope", status_code=202, responses={200: {}})
+def queue_plan_envelope(plan_id: IdPath, actor: Principal, session: DB):
+    job = submit.queue_envelope(session, actor, plan_id)
+    if job is None:
+        return JSONResponse(status_code=200, content={"detail": "already computed", "job": None})
+    return {"detail": "queued", "job": present.job_out(job).model_dump(mode="json")}
+
+
+@router.get("/plans/{plan_id}/mjcf", response_class=Response, responses={200: {"content": {"application/zip": {}}}})
+def plan_mjcf(plan_id: IdPath, actor: Principal, session: DB):
+    """The MuJoCo model of the edited jaw: a zip of jaw.xml and its mesh assets (where the meshes exist)."""
+    from app.sim.build import build_mjcf
+
+    plan = plans.get_plan(session, actor, plan_id)
+    _, edited, _ = plans.edited_model(session, actor, plan)
+    subject_row = subjects.get_subject(session, actor, plan.subject_id)
+    meshes = subjects.mesh_shas(session, subject_row)  # the bones: an edit moves attachments, not bone
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as z:
+        mesh_files = {body: f"assets/{body}.stl" for body in meshes}
+        z.writestr("jaw.xml", build_mjcf(edited, mesh_files or None))
+        for body, sha in meshes.items():
+            z.writestr(mesh_files[body], files.read_bytes(sha))
+    return Response(
+        buffer.getvalue(),
+        media_type="application/zip",
+        headers={"Content-Disposition": f'attachment; filename="plan-{plan_id}-mjcf.zip"'},
+    )
+
+
+@router.post("/plans/{plan_id}/jobs", response_model=schemas.JobsQueued, status_code=202)
+def queue_training(plan_id: IdPath, body: schemas.TrainingRequest, actor: Principal, session: DB):
+    """Queue training of this plan's jaw: one job per seed, with a step budget (total_steps) and/or a time
+    budget (minutes), reward weights (w_u, w_r, w_s) and warm start from the subject's baseline brain."""
+    request = body.model_dump(exclude_none=True)
+    jobs = submit.queue_training(session, actor, plan_id, request)
+    return schemas.JobsQueued(jobs=[present.job_out(j) for j in jobs])
+
+
+@router.get("/plans/{plan_id}/results", response_model=schemas.PlanResults)
+async def plan_results(plan_id: IdPath, request: Request, actor: Principal, session: DB):
+    """Every evaluation (metrics per seed) and trained policy of this plan."""
+    from sqlalchemy import select
+
+    from app.store.models import Policy
+
+    plan = plans.get_plan(session, actor, plan_id)
+    evaluations, _ = results.list_evaluations(session, actor, plan_id=plan.id, limit=10_000)
+    policies = session.scalars(select(Policy).where(Policy.plan_id == plan.id).order_by(Policy.id))
+    out = schemas.PlanResults(
+        plan_id=plan.id,
+        evaluations=[present.evaluation_out(e) for e in evaluations],
+        policies=[present.policy_out(p) for p in policies],
+    )
+    return json_with_etag(request, out)

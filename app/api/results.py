@@ -1,0 +1,188 @@
+"""Results and what is made of them: evaluations, policies, comparisons, sweeps; downloads (policy
+checkpoint, trajectory CSV, comparison and sweep CSV/JSON); the audit log for admins."""
+
+from __future__ import annotations
+
+import io
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Path, Query, Request
+from fastapi.responses import FileResponse, Response
+from sqlalchemy import select
+
+from app.api import present, schemas
+from app.api.deps import DB, Admin, Paging, Principal, json_with_etag, page
+from app.jobs import submit, sweeps
+from app.planner import plans
+from app.planner.protocol import Run
+from app.store import results
+from app.store.errors import InvalidInput, NotFound
+from app.store.models import AuditEntry
+
+router = APIRouter()
+IdPath = Annotated[int, Path(ge=1, le=2**31 - 1)]
+
+
+@router.get("/evaluations", response_model=schemas.Page[schemas.EvaluationOut], tags=["results"])
+async def list_evaluations(
+    request: Request,
+    actor: Principal,
+    session: DB,
+    paging: Paging,
+    plan_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+):
+    rows, total = results.list_evaluations(session, actor, plan_id=plan_id, limit=paging.limit, offset=paging.offset)
+    return json_with_etag(request, page([present.evaluation_out(e) for e in rows], total, paging))
+
+
+@router.get("/evaluations/{evaluation_id}", response_model=schemas.EvaluationOut, tags=["results"])
+async def get_evaluation(evaluation_id: IdPath, request: Request, actor: Principal, session: DB):
+    return json_with_etag(request, present.evaluation_out(results.get_evaluation(session, actor, evaluation_id)))
+
+
+@router.get("/evaluations/{evaluation_id}/trajectories", tags=["results"])
+def get_trajectories(evaluation_id: IdPath, request: Request, actor: Principal, session: DB):
+    """Everything the protocol recorded (enough to recompute every metric)."""
+    return json_with_etag(request, results.load_trajectories(results.get_evaluation(session, actor, evaluation_id)))
+
+
+@router.get(
+    "/evaluations/{evaluation_id}/trajectories.csv",
+    response_class=Response,
+    responses={200: {"content": {"text/csv": {}}}},
+    tags=["results"],
+)
+def get_trajectories_csv(
+    evaluation_id: IdPath,
+    actor: Principal,
+    session: DB,
+    run: Annotated[Literal["accuracy", "agility"], Query(description="which protocol run")] = "accuracy",
+):
+    """One row per 10 ms step: target, incisor (subject-frame mm), distance, 24 excitations, 24 tensions (N)."""
+    data = results.load_trajectories(results.get_evaluation(session, actor, evaluation_id))
+    if run not in data or not isinstance(data[run], dict):
+        raise NotFound(f"evaluation {evaluation_id}: no {run} run in its trajectories")
+    out = io.StringIO()
+    Run.from_dict(data[run]).to_csv(out)
+    return Response(
+        out.getvalue(),
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="evaluation-{evaluation_id}-{run}.csv"'},
+    )
+
+
+@router.post("/evaluations/{evaluation_id}/reproduce", response_model=schemas.JobOut, status_code=202, tags=["results"])
+def reproduce_evaluation(evaluation_id: IdPath, actor: Principal, session: DB):
+    """Queue a re-run of the protocol with this evaluation's stored policy, subject, edits and seed; the job's
+    result compares every measured figure with the stored one (`matches`)."""
+    return present.job_out(submit.queue_reproduction(session, actor, evaluation_id))
+
+
+@router.get("/policies/{policy_id}", response_model=schemas.PolicyOut, tags=["results"])
+async def get_policy(policy_id: IdPath, request: Request, actor: Principal, session: DB):
+    return json_with_etag(request, present.policy_out(results.get_policy(session, actor, policy_id)))
+
+
+@router.get(
+    "/policies/{policy_id}/checkpoint",
+    response_class=FileResponse,
+    responses={200: {"content": {"application/octet-stream": {}}}},
+    tags=["results"],
+)
+def get_policy_checkpoint(policy_id: IdPath, actor: Principal, session: DB):
+    """The policy file (app.rl.policy.Policy.load reads it)."""
+    policy = results.get_policy(session, actor, policy_id)
+    return FileResponse(
+        results.policy_path(policy), media_type="application/octet-stream", filename=f"policy-{policy_id}.pt"
+    )
+
+
+def _id_list(text: str, field: str) -> list[int]:
+    try:
+        ids = [int(p) for p in text.split(",") if p.strip()]
+    except ValueError:
+        raise InvalidInput(f"{field}: comma-separated plan ids, e.g. {field}=3,4", field=field) from None
+    if not ids or any(not 1 <= i < 2**31 for i in ids):
+        raise InvalidInput(f"{field}: comma-separated plan ids, e.g. {field}=3,4", field=field)
+    return list(dict.fromkeys(ids))
+
+
+@router.get("/comparisons", tags=["results"], responses={200: {"content": {"text/csv": {}}}})
+async def compare(
+    request: Request,
+    actor: Principal,
+    session: DB,
+    plans_: Annotated[str, Query(alias="plans", max_length=400, description="plan ids, e.g. 3,4,7")],
+    baseline: Annotated[
+        int | None, Query(ge=1, le=2**31 - 1, description="baseline plan (default: the unedited plan)")
+    ] = None,
+    format: Literal["json", "csv"] = "json",
+):
+    """Per metric: baseline, each plan, delta and percent change, mean ± sd over seeds, and which differences
+    exceed the seed-to-seed spread."""
+    table = plans.compare_plans(session, actor, _id_list(plans_, "plans"), baseline)
+    if format == "csv":
+        return Response(
+            plans.comparison_csv(table),
+            media_type="text/csv",
+            headers={"Content-Disposition": 'attachment; filename="comparison.csv"'},
+        )
+    return json_with_etag(request, table)
+
+
+@router.post("/sweeps", response_model=schemas.SweepCreated, status_code=202, tags=["sweeps"])
+def create_sweep(body: schemas.SweepCreate, actor: Principal, session: DB):
+    """A grid over w_r × w_s × seeds on a plan: one training job each; GET /sweeps/{id} is the result table."""
+    sweep, jobs = sweeps.create_sweep(
+        session,
+        actor,
+        plan_id=body.plan_id,
+        w_r=body.w_r,
+        w_s=body.w_s,
+        seeds=body.seeds,
+        total_steps=body.total_steps,
+        minutes=body.minutes,
+        w_u=body.w_u,
+        warm_start=body.warm_start,
+    )
+    return schemas.SweepCreated(sweep_id=sweep.id, jobs=[present.job_out(j) for j in jobs])
+
+
+@router.get("/sweeps/{sweep_id}", tags=["sweeps"], responses={200: {"content": {"text/csv": {}}}})
+async def get_sweep(
+    sweep_id: IdPath, request: Request, actor: Principal, session: DB, format: Literal["json", "csv"] = "json"
+):
+    table = sweeps.sweep_table(session, actor, sweep_id)
+    if format == "csv":
+        return Response(
+            sweeps.sweep_csv(table),
+            media_type="text/csv",
+            headers={"Content-Disposition": f'attachment; filename="sweep-{sweep_id}.csv"'},
+        )
+    return json_with_etag(request, table)
+
+
+@router.get("/audit", response_model=schemas.Page[schemas.AuditOut], tags=["audit"])
+async def audit_log(
+    actor: Admin,
+    session: DB,
+    paging: Paging,
+    entity_type: Annotated[str | None, Query(max_length=32)] = None,
+    entity_id: Annotated[str | None, Query(max_length=64)] = None,
+    user_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+):
+    """Admins: every write, newest first (who, when, what, sha256 of the entity before and after)."""
+    from sqlalchemy import func
+
+    where = []
+    if entity_type:
+        where.append(AuditEntry.entity_type == entity_type)
+    if entity_id:
+        where.append(AuditEntry.entity_id == entity_id)
+    if user_id:
+        where.append(AuditEntry.user_id == user_id)
+    total = session.scalar(select(func.count(AuditEntry.id)).where(*where)) or 0
+    rows = session.scalars(
+        select(AuditEntry).where(*where).order_by(AuditEntry.id.desc()).limit(paging.limit).offset(paging.offset)
+    )
+    return page([schemas.AuditOut.model_validate(r) for r in rows], total, paging)
