@@ -1,0 +1,166 @@
+"""Jobs (status, progress by polling and SSE, cancel, logs), results per plan, comparisons, sweeps and the
+downloads, over the API."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import statistics
+
+import pytest
+
+from app.jobs.worker import Worker
+from tests.api.helpers import finish_next_training_job
+
+
+def queue(client, caller, plan, seeds=(0,)):
+    r = client.post(f"/api/v1/plans/{plan['id']}/jobs", json={"seeds": list(seeds), "total_steps": 100},
+                    headers=caller.headers)  # fmt: skip
+    assert r.status_code == 202, r.text
+    return r.json()["jobs"]
+
+
+def test_a_job_shows_progress_percent_steps_median_error_and_eta_as_it_runs(client, users, engine):
+    admin = users["adam"].headers
+    r = client.post("/api/v1/jobs", json={"kind": "selftest", "spec": {"steps": 4, "step_s": 0.0}}, headers=admin)
+    assert r.status_code == 202
+    job_id = r.json()["id"]
+    Worker(engine, heartbeat_s=0.05, poll_s=0.01).run(exit_when_idle=True)
+    job = client.get(f"/api/v1/jobs/{job_id}", headers=admin).json()
+    assert job["state"] == "succeeded"
+    progress = job["progress"]
+    assert progress["percent"] == 100.0 and progress["steps"] == 4 and progress["total_steps"] == 4
+    assert progress["current_median_error_mm"] == pytest.approx(2.0) and progress["eta_s"] == 0.0
+    lines = [line["message"] for line in client.get(f"/api/v1/jobs/{job_id}/logs", headers=admin).json()]
+    assert lines[0].startswith("queued by adam") and lines[-1] == "succeeded"
+
+
+def test_only_admins_queue_jobs_by_kind(client, users):
+    body = {"kind": "selftest", "spec": {"steps": 1}}
+    assert client.post("/api/v1/jobs", json=body, headers=users["alice"].headers).status_code == 403
+    r = client.post("/api/v1/jobs", json={"kind": "train", "spec": {}}, headers=users["adam"].headers)
+    assert r.status_code == 422 and r.json()["field"] == "kind"
+
+
+def test_server_sent_events_stream_logs_and_state_and_end_when_the_job_is_done(client, users, engine):
+    admin = users["adam"].headers
+    job_id = client.post("/api/v1/jobs", json={"kind": "selftest", "spec": {"steps": 2, "step_s": 0.0}},
+                         headers=admin).json()["id"]  # fmt: skip
+    Worker(engine, heartbeat_s=0.05, poll_s=0.01).run(exit_when_idle=True)
+    with client.stream("GET", f"/api/v1/jobs/{job_id}/events", headers=admin) as r:
+        assert r.headers["content-type"].startswith("text/event-stream")
+        text = "".join(r.iter_text())
+    events = [block for block in text.split("\n\n") if block.startswith(("id:", "event:"))]
+    kinds = [next(line[7:] for line in e.splitlines() if line.startswith("event: ")) for e in events]
+    assert kinds[-1] == "end" and "job" in kinds and kinds.count("log") >= 3
+    job_event = next(e for e in events if "event: job" in e)
+    assert json.loads(job_event.split("data: ", 1)[1])["state"] == "succeeded"
+
+
+def test_cancelling_a_queued_training_job_cancels_it_and_unfreezes_a_plan_without_results(client, users, plan_of):
+    h = users["alice"].headers
+    plan = plan_of(users["alice"])
+    (job,) = queue(client, users["alice"], plan)
+    r = client.post(f"/api/v1/jobs/{job['id']}/cancel", headers=h)
+    assert r.status_code == 200 and r.json()["state"] == "cancelled"
+    assert client.get(f"/api/v1/plans/{plan['id']}", headers=h).json()["frozen"] is False
+    assert client.post(f"/api/v1/jobs/{job['id']}/cancel", headers=h).status_code == 200  # idempotent
+
+
+def test_results_of_a_plan_list_each_seeds_evaluation_and_policy_with_downloads(client, users, plan_of, engine):
+    h = users["alice"].headers
+    plan = plan_of(users["alice"])
+    queue(client, users["alice"], plan, seeds=(0, 1))
+    finish_next_training_job(engine, {"median_error_mm": 1.5}, policy_bytes=b"brain zero")
+    finish_next_training_job(engine, {"median_error_mm": 2.5}, policy_bytes=b"brain one")
+    res = client.get(f"/api/v1/plans/{plan['id']}/results", headers=h).json()
+    assert [e["metrics"]["median_error_mm"] for e in res["evaluations"]] == [1.5, 2.5]
+    assert [p["seed"] for p in res["policies"]] == [0, 1]
+    policy = res["policies"][1]
+    assert policy["model_hash"] == plan["model_hash"] and policy["code_version"] == "test"
+    assert client.get(f"/api/v1/policies/{policy['id']}/checkpoint", headers=h).content == b"brain one"
+
+    evaluation = res["evaluations"][0]
+    r = client.get(f"/api/v1/evaluations/{evaluation['id']}/trajectories.csv", headers=h)
+    rows = list(csv.reader(io.StringIO(r.text)))
+    assert r.status_code == 200 and rows[0][:4] == ["step", "time_s", "target_index", "target_name"]
+    assert len(rows) == 1 + 2 * 3 and len(rows[0]) == 11 + 48
+    assert client.get(f"/api/v1/evaluations/{evaluation['id']}/trajectories.csv?run=rom", headers=h).status_code == 422
+    reproduce = client.post(f"/api/v1/evaluations/{evaluation['id']}/reproduce", headers=h)  # tests/jobs runs one
+    assert reproduce.status_code == 202 and reproduce.json()["kind"] == "reproduce"
+    carl = users["carl"].headers
+    assert client.get(f"/api/v1/policies/{policy['id']}/checkpoint", headers=carl).status_code == 404
+    assert client.get(f"/api/v1/evaluations/{evaluation['id']}", headers=carl).status_code == 404
+
+
+def test_a_comparison_gives_per_metric_baseline_plans_delta_percent_mean_sd_and_the_spread_test(
+    client, users, plan_of, engine
+):
+    h = users["alice"].headers
+    baseline = plan_of(users["alice"], "unedited", edits=())
+    small = plan_of(users["alice"], "small change")
+    large = plan_of(users["alice"], "large change", edits=[{"type": "remove_muscle", "muscles": ["rad", "lad"]}])
+    figures = {baseline["id"]: [1.0, 1.2, 1.1], small["id"]: [1.05, 1.25, 1.0], large["id"]: [3.0, 3.2, 3.4]}
+    for plan_id, values in figures.items():
+        queue(client, users["alice"], {"id": plan_id}, seeds=(0, 1, 2))
+        for v in values:
+            finish_next_training_job(engine, {"median_error_mm": v, "rom_percent": 100 * v})
+
+    r = client.get(f"/api/v1/comparisons?plans={small['id']},{large['id']}", headers=h)
+    assert r.status_code == 200
+    table = r.json()
+    assert table["baseline"]["plan_id"] == baseline["id"] and table["baseline"]["seeds"] == [0, 1, 2]
+    row = next(m for m in table["metrics"] if m["metric"] == "median_error_mm")
+    assert row["unit"] == "mm" and row["baseline"]["mean"] == pytest.approx(1.1)
+    assert row["baseline"]["sd"] == pytest.approx(statistics.stdev([1.0, 1.2, 1.1]))
+    s, big = row["plans"]
+    assert s["delta"] == pytest.approx(statistics.fmean([1.05, 1.25, 1.0]) - 1.1)
+    assert big["delta"] == pytest.approx(2.1) and big["percent_change"] == pytest.approx(2.1 / 1.1 * 100)
+    assert s["exceeds_seed_spread"] is False and big["exceeds_seed_spread"] is True
+
+    csv_text = client.get(f"/api/v1/comparisons?plans={small['id']},{large['id']}&format=csv", headers=h).text
+    rows = list(csv.DictReader(io.StringIO(csv_text)))
+    assert {(r["metric"], r["plan_id"]) for r in rows} >= {("median_error_mm", str(large["id"]))}
+    assert client.get("/api/v1/comparisons?plans=abc", headers=h).status_code == 422
+
+
+def test_a_sweep_queues_one_job_per_grid_point_and_seed_and_reads_back_as_one_table(client, users, plan_of, engine):
+    h = users["alice"].headers
+    plan = plan_of(users["alice"])
+    body = {"plan_id": plan["id"], "w_r": [0.0, 0.5], "w_s": [0.0, 1.0, 2.0], "seeds": [0, 1], "total_steps": 50}
+    r = client.post("/api/v1/sweeps", json=body, headers=h)
+    assert r.status_code == 202 and len(r.json()["jobs"]) == 2 * 3 * 2
+    sweep_id = r.json()["sweep_id"]
+    finish_next_training_job(engine, {"median_error_mm": 2.0})  # w_r 0, w_s 0, seed 0
+    finish_next_training_job(engine, {"median_error_mm": 4.0})  # … seed 1
+    table = client.get(f"/api/v1/sweeps/{sweep_id}", headers=h).json()
+    assert table["jobs_total"] == 12 and table["jobs_by_state"] == {"queued": 10, "succeeded": 2}
+    first = table["rows"][0]
+    assert (first["w_r"], first["w_s"], first["seeds_done"]) == (0.0, 0.0, 2)
+    assert first["metrics"]["median_error_mm"]["mean"] == 3.0
+    csv_rows = list(csv.DictReader(io.StringIO(client.get(f"/api/v1/sweeps/{sweep_id}?format=csv", headers=h).text)))
+    assert len(csv_rows) == 6 and csv_rows[0]["median_error_mm_mean"] == "3"
+    assert client.get(f"/api/v1/sweeps/{sweep_id}", headers=users["carl"].headers).status_code == 404
+
+
+def test_an_unexpected_error_is_a_bare_500_with_a_request_id_and_no_stack_trace(client, users, monkeypatch):
+    from app.store import subjects
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("secret internals at /srv/posselt/app.py line 42")
+
+    monkeypatch.setattr(subjects, "list_subjects", broken)
+    r = client.get("/api/v1/subjects", headers=users["alice"].headers)
+    assert r.status_code == 500 and set(r.json()) == {"detail", "request_id"}
+    assert "secret" not in r.text and "Traceback" not in r.text
+
+
+def test_the_audit_log_shows_admins_every_write_and_hides_from_others(client, users, plan_of):
+    plan = plan_of(users["alice"])
+    r = client.get(
+        "/api/v1/audit", params={"entity_type": "plan", "entity_id": plan["id"]}, headers=users["adam"].headers
+    )
+    assert [e["action"] for e in r.json()["items"]] == ["plan.create"]
+    assert r.json()["items"][0]["actor"] == "alice (token)"
+    assert client.get("/api/v1/audit", headers=users["alice"].headers).status_code == 403
