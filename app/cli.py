@@ -176,13 +176,9 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from app.sim.reference import reference_subject
+    from app.cli_service import upgrade_and_serve
 
-    subject = reference_subject()
-    env = envelope_for(subject)
-    print(f"Posselt — reference subject {subject.model_hash()[:12]}, envelope hull {env.hull_volume_mm3:.0f} mm³.")
-    print("The planning service (posselt serve) is not built yet; try `posselt envelope` or `posselt export-mjcf`.")
-    return 0
+    return upgrade_and_serve()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -226,8 +222,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--json", action="store_true")
     v.set_defaults(func=cmd_evaluate)
 
-    r = sub.add_parser("run", help="start Posselt on the embedded defaults")
+    r = sub.add_parser("run", help="start Posselt on the embedded defaults (db upgrade + serve with one worker)")
     r.set_defaults(func=cmd_run)
+
+    from app.cli_service import register  # db, serve, worker, user, token, job
+
+    register(sub)
     return p
 
 

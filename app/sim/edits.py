@@ -296,9 +296,7 @@ def _check_inside(point: Vec3, bounds: tuple[Vec3, Vec3], field: str, what: str)
     low, high = bounds
     for axis, v, lo, hi in zip("xyz", point, low, high, strict=True):
         if not lo <= v <= hi:
-            box = ", ".join(
-                f"{a} [{lo_:.1f}, {hi_:.1f}]" for a, lo_, hi_ in zip("xyz", low, high, strict=True)
-            )
+            box = ", ".join(f"{a} [{lo_:.1f}, {hi_:.1f}]" for a, lo_, hi_ in zip("xyz", low, high, strict=True))
             raise EditError(
                 field,
                 f"{what} ({point[0]:.1f}, {point[1]:.1f}, {point[2]:.1f}) mm lies outside the skull bounds "
@@ -319,9 +317,7 @@ def _apply_one(
     if isinstance(edit, RemoveMuscle):
         for i, name in enumerate(edit.muscles):
             if name in removed_by:
-                raise EditError(
-                    f"{where}.muscles[{i}]", f"{name!r} was removed {_removed_where(removed_by, name)}"
-                )
+                raise EditError(f"{where}.muscles[{i}]", f"{name!r} was removed {_removed_where(removed_by, name)}")
         for name in edit.muscles:
             subject = subject.with_muscle(replace(subject.muscle(name), removed=True))
             removed_by[name] = index
@@ -398,11 +394,7 @@ def describe_edit(edit: Edit) -> str:
     if edit.to_mm is not None:
         x, y, z = edit.to_mm
         return f"move {name} {edit.end} to ({x:.1f}, {y:.1f}, {z:.1f}) mm"
-    parts = [
-        f"{abs(d):.1f} mm {words[d > 0]}"
-        for d, words in zip(edit.offset_mm, _AXIS_WORDS, strict=True)
-        if d != 0
-    ]
+    parts = [f"{abs(d):.1f} mm {words[d > 0]}" for d, words in zip(edit.offset_mm, _AXIS_WORDS, strict=True) if d != 0]
     if not parts:
         return f"leave {name} {edit.end} in place (zero offset)"
     total = f" ({math.hypot(*edit.offset_mm):.1f} mm in all)" if len(parts) > 1 else ""
