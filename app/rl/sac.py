@@ -1,0 +1,416 @@
+"""Soft Actor-Critic (Haarnoja et al. 2018) as Abdi et al. 2020 trained the jaw, in plain PyTorch.
+
+Read top to bottom, in the order it runs (CleanRL's sac_continuous_action.py is the model): the one config
+dataclass, the networks, the tanh-Gaussian policy's log-probability, the agent that holds networks and
+optimisers, and its update written out. The training loop (vector envs, replay, checkpoints, progress) lives
+beside it in app/rl/train.py; the inference-only brain in app/rl/policy.py.
+
+`SACConfig()` is the paper's recipe; `shipped_recipe()` is what Posselt trains by default (faster on CPU, chosen
+from the measurements in benchmarks/train_to_accuracy.py; the reasons are in its docstring).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # CleanRL's bounds on the Gaussian's log standard deviation
+LOG_2 = math.log(2.0)
+HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+# -- configuration --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SACConfig:
+    """Every hyperparameter of a training run; the defaults are Abdi et al. 2020's recipe (one env, one update
+    per env step, 2×256 nets, α = 0.3 fixed, lr 1e-3 decaying to 4e-4) in the env's raw observation units."""
+
+    # networks
+    hidden: tuple[int, ...] = (256, 256)
+    """widths of the hidden ReLU layers of the actor and of each critic (Xavier-initialised)"""
+    scale_observations: bool = False
+    """divide position and target by 10 and velocity by 100 inside the networks (app.sim.env.OBSERVATION_SCALE);
+    not the paper's, but SAC barely learns on the raw mm and mm/s (see NOTES-jaw-modeling.md)"""
+
+    # soft actor-critic
+    gamma: float = 0.99
+    """discount factor"""
+    tau: float = 0.005
+    """Polyak rate of the target critics: target ← (1 − τ)·target + τ·critic after every update"""
+    alpha: float = 0.3
+    """entropy temperature α (fixed unless `autotune`)"""
+    autotune: bool = False
+    """learn α to keep the policy's entropy near `target_entropy` (Haarnoja et al. 2018b); off in the paper"""
+    target_entropy: float | None = None
+    """entropy target of autotune; None = −(action dimensions), CleanRL's and the SAC paper's choice"""
+
+    # optimisation
+    learning_rate: float = 1e-3
+    """Adam's initial learning rate (actor, critics and α)"""
+    learning_rate_decay: float = 0.999995
+    """learning rate ×= this after every update…"""
+    learning_rate_floor: float = 4e-4
+    """…down to this floor (reached after 183k updates with the defaults)"""
+    batch_size: int = 256
+    """transitions per update"""
+    buffer_size: int = 1_000_000
+    """replay buffer capacity, in transitions"""
+    learning_starts: int = 5_000
+    """env steps of uniformly random actions before the first update"""
+
+    # speed knobs (the paper's values are 1 and 1)
+    num_envs: int = 1
+    """jaws simulated side by side (app.sim.env.JawReachVectorEnv); the paper trained one"""
+    updates_per_step: float = 1.0
+    """gradient updates per env step (UTD ratio, counted over all jaws; may be fractional, e.g. 0.25)"""
+
+    # task (passed to the env)
+    keep_state_across_episodes: bool = True
+    """a new target does not reset the jaw (the paper trained continuously); False = every episode from ICP"""
+    max_episode_steps: int = 100
+    """env steps per episode (10 ms each) before it is truncated"""
+    w_u: float = 100.0
+    """reward weight of the distance term −w_u·log10(d + 1e-3)"""
+    w_r: float = 0.5
+    """reward weight of the effort term −w_r·‖muscle tensions in N‖"""
+    w_s: float = 0.0
+    """reward weight of the asymmetry term −w_s·Σ|e_right − e_left|"""
+
+    # goal relabelling (hindsight), off by default
+    relabel_ratio: float = 0.0
+    """fraction of each batch whose target is replaced by the point the incisor reached at the end of that
+    transition's episode, rewards recomputed with app.sim.env.reward_terms. Off: naive "future" relabelling
+    collapsed on the prototype (goals near the achieved path pay +100…+300 per step and the policy learns to
+    stay put); if used, keep it low (≤ 0.2)"""
+
+    # execution
+    torch_threads: int = 1
+    """torch.set_num_threads for the run (one core per job; the env steps on the same core)"""
+    device: str = "auto"
+    """"auto" = CUDA when available, else CPU; or "cpu", "cuda", "cuda:1"… (bit-exact resume holds on CPU)"""
+
+    def __post_init__(self):
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        problems = []
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            problems.append(f"hidden: expected positive layer widths, got {self.hidden!r}")
+        if not 0 < self.gamma < 1:
+            problems.append(f"gamma: expected 0 < gamma < 1, got {self.gamma!r}")
+        if not 0 <= self.tau <= 1:
+            problems.append(f"tau: expected 0 <= tau <= 1, got {self.tau!r}")
+        if self.alpha < 0:
+            problems.append(f"alpha: expected >= 0, got {self.alpha!r}")
+        if not 0 < self.learning_rate_floor <= self.learning_rate:
+            problems.append("learning_rate_floor: expected 0 < floor <= learning_rate")
+        if not 0 < self.learning_rate_decay <= 1:
+            problems.append(f"learning_rate_decay: expected in (0, 1], got {self.learning_rate_decay!r}")
+        for name in ("batch_size", "buffer_size", "num_envs", "max_episode_steps", "torch_threads"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                problems.append(f"{name}: expected a positive whole number, got {getattr(self, name)!r}")
+        if self.learning_starts < 0:
+            problems.append(f"learning_starts: expected >= 0, got {self.learning_starts!r}")
+        if not self.updates_per_step > 0:
+            problems.append(f"updates_per_step: expected > 0, got {self.updates_per_step!r}")
+        if not 0 <= self.relabel_ratio < 1:
+            problems.append(f"relabel_ratio: expected 0 <= ratio < 1, got {self.relabel_ratio!r}")
+        if problems:
+            raise ValueError("SACConfig: " + "; ".join(problems))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SACConfig:
+        """Inverse of `to_dict`; unknown keys (a config from a newer version) are refused, naming them."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"SACConfig: unknown field(s) {', '.join(unknown)}")
+        return cls(**d)
+
+
+def paper_recipe(**overrides) -> SACConfig:
+    """Abdi et al. 2020's recipe with the prototype's one necessary change, observation scaling (one env, one
+    update per env step): the reference the shipped recipe is measured against."""
+    return replace(SACConfig(scale_observations=True), **overrides)
+
+
+def shipped_recipe(**overrides) -> SACConfig:
+    """The recipe Posselt trains with by default. Chosen from benchmarks/train_to_accuracy.py (see the report
+    in that file's docstring): 8 jaws with 0.25 updates per env step spend the CPU on gradient updates while
+    the replay fills with 4× more, fresher experience than one jaw at one update per step."""
+    base = SACConfig(scale_observations=True, num_envs=8, updates_per_step=0.25)
+    return replace(base, **overrides)
+
+
+# -- networks -------------------------------------------------------------------------------------------------
+def mlp(in_size: int, hidden: tuple[int, ...], out_size: int) -> nn.Sequential:
+    """Linear/ReLU stack, Xavier-uniform weights and zero biases (as the paper's SAC initialises)."""
+    layers: list[nn.Module] = []
+    size = in_size
+    for width in hidden:
+        layers += [nn.Linear(size, width), nn.ReLU()]
+        size = width
+    layers.append(nn.Linear(size, out_size))
+    for layer in layers:
+        if isinstance(layer, nn.Linear):
+            nn.init.xavier_uniform_(layer.weight)
+            nn.init.zeros_(layer.bias)
+    return nn.Sequential(*layers)
+
+
+class SoftQNetwork(nn.Module):
+    """Q(s, a): raw observation (scaled inside) and action in → one value out."""
+
+    def __init__(self, obs_size: int, action_size: int, hidden: tuple[int, ...], obs_scale: torch.Tensor):
+        super().__init__()
+        self.register_buffer("obs_scale", obs_scale.clone())
+        self.net = mlp(obs_size + action_size, hidden, 1)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([obs * self.obs_scale, action], dim=-1)).squeeze(-1)
+
+
+class Actor(nn.Module):
+    """The Gaussian policy squashed by tanh into the action box: raw observation in, mean and log std out.
+
+    The box (scale, bias) and the observation scaling are buffers, so a saved state_dict is the whole brain.
+    """
+
+    def __init__(
+        self,
+        obs_size: int,
+        action_size: int,
+        hidden: tuple[int, ...],
+        obs_scale: torch.Tensor,
+        action_low: torch.Tensor,
+        action_high: torch.Tensor,
+    ):
+        super().__init__()
+        self.register_buffer("obs_scale", obs_scale.clone())
+        self.register_buffer("action_scale", (action_high - action_low) / 2.0)
+        self.register_buffer("action_bias", (action_high + action_low) / 2.0)
+        self.net = mlp(obs_size, hidden, 2 * action_size)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = self.net(obs * self.obs_scale).chunk(2, dim=-1)
+        # CleanRL's soft clamp of log std into [LOG_STD_MIN, LOG_STD_MAX]
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1.0)
+        return mean, log_std
+
+    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterised action (gradients flow through it) and its log-density in the action box."""
+        mean, log_std = self(obs)
+        pre_tanh = mean + log_std.exp() * torch.randn_like(mean)
+        action = torch.tanh(pre_tanh) * self.action_scale + self.action_bias
+        return action, squashed_gaussian_log_prob(pre_tanh, mean, log_std, self.action_scale)
+
+    def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        """The action used at inference: the squashed distribution's mode taken as tanh(mean)."""
+        mean, _ = self(obs)
+        return torch.tanh(mean) * self.action_scale + self.action_bias
+
+
+def squashed_gaussian_log_prob(
+    pre_tanh: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor, action_scale: torch.Tensor
+) -> torch.Tensor:
+    """log p(a) for a = scale·tanh(u) + bias, u ~ N(mean, std²), summed over the action dimensions.
+
+    Change of variables: log p(a) = log N(u) − Σ log(scale·(1 − tanh²u)), with log(1 − tanh²u) written as
+    2·(log 2 − u − softplus(−2u)), which stays finite where tanh saturates (no 1e-6 fudge needed).
+    """
+    normal = -0.5 * ((pre_tanh - mean) / log_std.exp()) ** 2 - log_std - HALF_LOG_2PI
+    log_det = torch.log(action_scale) + 2.0 * (LOG_2 - pre_tanh - F.softplus(-2.0 * pre_tanh))
+    return (normal - log_det).sum(dim=-1)
+
+
+# -- the agent ------------------------------------------------------------------------------------------------
+def learning_rate_at(config: SACConfig, updates_done: int) -> float:
+    """The learning rate for the next update: lr·decay^updates, not below the floor."""
+    return max(config.learning_rate * config.learning_rate_decay**updates_done, config.learning_rate_floor)
+
+
+@torch.no_grad()
+def polyak_update(target_params: list[torch.Tensor], source_params: list[torch.Tensor], tau: float) -> None:
+    """target ← (1 − τ)·target + τ·source, for each pair of parameters (in one fused pass over the lists)."""
+    torch._foreach_mul_(target_params, 1.0 - tau)
+    torch._foreach_add_(target_params, source_params, alpha=tau)
+
+
+@dataclass
+class Batch:
+    """A minibatch of transitions as tensors on the agent's device (observations raw, as the env gives them)."""
+
+    obs: torch.Tensor  # (B, obs)
+    actions: torch.Tensor  # (B, action)
+    rewards: torch.Tensor  # (B,)
+    next_obs: torch.Tensor  # (B, obs)
+    terminations: torch.Tensor  # (B,) 1.0 where the episode ended at the target (no bootstrap), else 0.0
+
+
+@dataclass
+class UpdateInfo:
+    """What one update measured (tensors, detached; call .item() only when logging — it syncs a GPU)."""
+
+    critic_loss: torch.Tensor
+    actor_loss: torch.Tensor
+    alpha: torch.Tensor
+    entropy: torch.Tensor  # −mean log π(a|s) of the batch's fresh actions
+    q_mean: torch.Tensor
+    extra: dict = field(default_factory=dict)
+
+
+class SAC:
+    """Actor, twin critics with their targets, optimisers and α; `update` is one gradient step of each."""
+
+    def __init__(
+        self,
+        config: SACConfig,
+        obs_size: int,
+        action_low: np.ndarray,
+        action_high: np.ndarray,
+        obs_scale: np.ndarray | None = None,
+        device: str | torch.device = "cpu",
+    ):
+        self.config = config
+        self.device = torch.device(device)
+        action_size = len(action_low)
+        if obs_scale is None or not config.scale_observations:
+            obs_scale = np.ones(obs_size, np.float32)
+        scale = torch.as_tensor(np.asarray(obs_scale, np.float32))
+        low = torch.as_tensor(np.asarray(action_low, np.float32))
+        high = torch.as_tensor(np.asarray(action_high, np.float32))
+        h = config.hidden
+
+        self.actor = Actor(obs_size, action_size, h, scale, low, high).to(self.device)
+        self.qf1 = SoftQNetwork(obs_size, action_size, h, scale).to(self.device)
+        self.qf2 = SoftQNetwork(obs_size, action_size, h, scale).to(self.device)
+        self.qf1_target = SoftQNetwork(obs_size, action_size, h, scale).to(self.device)
+        self.qf2_target = SoftQNetwork(obs_size, action_size, h, scale).to(self.device)
+        self.qf1_target.load_state_dict(self.qf1.state_dict())
+        self.qf2_target.load_state_dict(self.qf2.state_dict())
+
+        self.critic_params = [*self.qf1.parameters(), *self.qf2.parameters()]
+        self.target_params = [*self.qf1_target.parameters(), *self.qf2_target.parameters()]
+
+        lr = config.learning_rate
+        # foreach: one kernel per step over all tensors (PyTorch picks the per-tensor loop on CPU otherwise)
+        self.critic_optimizer = torch.optim.Adam(self.critic_params, lr=lr, foreach=True)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr, foreach=True)
+        self.target_entropy = float(-action_size if config.target_entropy is None else config.target_entropy)
+        self.log_alpha = torch.tensor(math.log(max(config.alpha, 1e-12)), device=self.device, requires_grad=True)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=lr, foreach=True) if config.autotune else None
+        self.updates = 0
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.detach().exp() if self.config.autotune else torch.tensor(self.config.alpha)
+
+    def _optimizers(self) -> list[torch.optim.Optimizer]:
+        return [o for o in (self.critic_optimizer, self.actor_optimizer, self.alpha_optimizer) if o is not None]
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """Actions for a batch of raw observations (N, obs): sampled while training, tanh(mean) otherwise."""
+        o = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        a = self.actor.deterministic(o) if deterministic else self.actor.sample(o)[0]
+        return a.cpu().numpy()
+
+    def update(self, batch: Batch, update_actor: bool = True) -> UpdateInfo:
+        """One SAC update: critics on the soft Bellman target, then the actor (and α), then the targets.
+
+        update_actor=False trains only the critics (a warm-started actor waiting for fresh critics)."""
+        cfg = self.config
+        lr = learning_rate_at(cfg, self.updates)
+        for optimizer in self._optimizers():
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+        alpha = self.alpha
+
+        # critics: y = r + γ(1 − done)·(min_i Q_i'(s', a') − α log π(a'|s')),  a' ~ π(·|s')
+        with torch.no_grad():
+            next_actions, next_log_prob = self.actor.sample(batch.next_obs)
+            next_q = torch.min(
+                self.qf1_target(batch.next_obs, next_actions), self.qf2_target(batch.next_obs, next_actions)
+            )
+            target_q = batch.rewards + cfg.gamma * (1.0 - batch.terminations) * (next_q - alpha * next_log_prob)
+        q1 = self.qf1(batch.obs, batch.actions)
+        q2 = self.qf2(batch.obs, batch.actions)
+        critic_loss = F.mse_loss(q1, target_q) + F.mse_loss(q2, target_q)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_optimizer.step()
+
+        # actor: minimise E[α log π(a|s) − min_i Q_i(s, a)],  a ~ π(·|s) reparameterised
+        actions, log_prob = self.actor.sample(batch.obs)
+        q_pi = torch.min(self.qf1(batch.obs, actions), self.qf2(batch.obs, actions))
+        actor_loss = (alpha * log_prob - q_pi).mean()
+        if update_actor:
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            self.actor_optimizer.step()
+
+        # temperature: keep the policy's entropy near the target
+        if self.alpha_optimizer is not None and update_actor:
+            alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_optimizer.step()
+
+        # target critics follow slowly
+        polyak_update(self.target_params, self.critic_params, cfg.tau)
+        self.updates += 1
+        return UpdateInfo(
+            critic_loss=critic_loss.detach(),
+            actor_loss=actor_loss.detach(),
+            alpha=alpha,
+            entropy=-log_prob.detach().mean(),
+            q_mean=q1.detach().mean(),
+        )
+
+    # -- state for checkpoints and warm starts ---------------------------------------------------------------
+    def networks_state(self) -> dict[str, Any]:
+        return {
+            "actor": self.actor.state_dict(),
+            "qf1": self.qf1.state_dict(),
+            "qf2": self.qf2.state_dict(),
+            "qf1_target": self.qf1_target.state_dict(),
+            "qf2_target": self.qf2_target.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        state = self.networks_state()
+        state["critic_optimizer"] = self.critic_optimizer.state_dict()
+        state["actor_optimizer"] = self.actor_optimizer.state_dict()
+        if self.alpha_optimizer is not None:
+            state["alpha_optimizer"] = self.alpha_optimizer.state_dict()
+        state["updates"] = self.updates
+        return state
+
+    def load_networks(self, state: dict[str, Any]) -> None:
+        """Actor and critics (targets too when present, else copies of the critics); optimisers untouched."""
+        self.actor.load_state_dict(state["actor"])
+        self.qf1.load_state_dict(state["qf1"])
+        self.qf2.load_state_dict(state["qf2"])
+        self.qf1_target.load_state_dict(state.get("qf1_target", state["qf1"]))
+        self.qf2_target.load_state_dict(state.get("qf2_target", state["qf2"]))
+        if "log_alpha" in state:
+            with torch.no_grad():
+                self.log_alpha.copy_(state["log_alpha"])
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.load_networks(state)
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        if self.alpha_optimizer is not None and "alpha_optimizer" in state:
+            self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+        self.updates = int(state["updates"])

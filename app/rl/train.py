@@ -1,0 +1,587 @@
+"""The SAC training loop: vector envs, replay, updates, progress, evaluation-based selection, checkpoints.
+
+`train(config, ...)` runs one training job. What it guarantees:
+- Resume is bit-exact on CPU: a checkpoint holds the networks, optimisers, step counters, the torch and numpy
+  RNG states and every jaw's full state (MuJoCo integration state, excitations, target, step count, target
+  RNG); the replay buffer is written beside it (``<checkpoint>.buffer-<steps>.npz``, uncompressed, named by
+  step so a crash between the two writes never pairs a checkpoint with the wrong buffer). Training N steps
+  straight and N/2 + save + load + N/2 give identical parameters (tests/rl/test_train.py).
+- Selection by evaluation: with ``evaluate(policy) -> float`` (lower is better; app.planner passes the
+  protocol's median error in mm), the best-scoring policy is kept (``<checkpoint>.best.pt`` when
+  checkpointing), because consecutive evaluations of one run swing by ±0.5–1 mm.
+- Warm start (``init_from``: a checkpoint or a policy file): a post-operative brain adapts, it is not reborn.
+  The actor and critics (with their targets, α) initialise the new run; the optimisers start fresh (Adam's
+  moments describe the old body's loss surface); the learning-rate schedule continues from the source's update
+  count (a converged brain adapts at the floor rate); the replay buffer starts empty (old transitions obey the
+  old body's dynamics) and the first ``learning_starts`` steps use the loaded actor's own sampled actions, not
+  uniform noise. From an actor-only policy file the critics start fresh and the actor is held fixed for
+  ``warm_start_critic_updates`` updates while they learn its values.
+
+Observations enter the replay raw (mm, mm/s); the networks apply the config's scaling, so relabelled targets
+and stored transitions stay in env units.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from app.rl.buffer import ReplayBuffer, relabel_to_final_goal
+from app.rl.policy import Policy, PolicyError, code_version
+from app.rl.sac import SAC, Batch, SACConfig
+from app.sim.env import OBSERVATION_SCALE, JawReachVectorEnv, reward_terms
+
+CHECKPOINT_FORMAT = "posselt-checkpoint/1"
+RECENT_EPISODES = 100  # the progress report's median final distance is over this many latest episodes
+WARM_START_CRITIC_UPDATES = 5_000
+RATE_WINDOW_S = 30.0
+
+
+class TrainError(RuntimeError):
+    """A training job could not start or resume; the message names the file or argument at fault."""
+
+
+@dataclass(frozen=True)
+class TrainProgress:
+    """A snapshot for progress bars and job queues (what `progress` receives)."""
+
+    steps: int  # env transitions simulated so far (all jaws)
+    total_steps: int | None  # the step budget, if any
+    episodes: int
+    updates: int  # gradient updates of this run
+    recent_median_final_distance_mm: float  # over the latest RECENT_EPISODES episodes (sampled actions); nan before
+    elapsed_s: float  # wall-clock of training so far (evaluations included, earlier sessions of a resumed run too)
+    eta_s: float | None  # until the step or time budget is spent, at the recent rate; None without a budget
+    steps_per_s: float
+    updates_per_s: float
+    last_evaluation: float | None
+    best_evaluation: float | None
+    critic_loss: float | None = None
+    entropy: float | None = None
+    alpha: float | None = None
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    steps: int
+    updates: int
+    elapsed_s: float
+    score: float
+
+
+@dataclass
+class TrainResult:
+    policy: Policy  # the last one
+    best_policy: Policy | None  # the best-evaluated one (None without `evaluate`)
+    best_score: float | None
+    evaluations: list[Evaluation]
+    steps: int
+    episodes: int
+    updates: int
+    elapsed_s: float
+    stopped_early: bool  # the progress callback asked to stop
+    checkpoint_path: Path | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+# -- the jaws' state, for bit-exact resume ---------------------------------------------------------------------
+# JawReachEnv has no public get/set of its task state, so this is the one place that reads its internals
+# (physics state, excitations, target, step count, target RNG).
+def _env_state(envs: JawReachVectorEnv) -> dict[str, Any]:
+    jaws = []
+    for env in envs.envs:
+        jaws.append(
+            {
+                "physics": torch.from_numpy(env.physics.get_state()),
+                "excitation": torch.from_numpy(env._excitation.copy()),
+                "target_mm": torch.from_numpy(env._target_mm.copy()),
+                "steps": env._steps,
+                "started": env._started,
+                "distance_mm": env._distance_mm,
+                "np_random": env.np_random.bit_generator.state,
+            }
+        )
+    return {"jaws": jaws, "autoreset": torch.from_numpy(envs._autoreset.copy())}
+
+
+def _set_env_state(envs: JawReachVectorEnv, state: dict[str, Any]) -> None:
+    if len(state["jaws"]) != envs.num_envs:
+        raise TrainError(f"checkpoint: it holds {len(state['jaws'])} jaws, this run has {envs.num_envs}")
+    for env, jaw in zip(envs.envs, state["jaws"], strict=True):
+        env.physics.set_state(jaw["physics"].numpy())
+        env._excitation[:] = jaw["excitation"].numpy()
+        env._target_mm = jaw["target_mm"].numpy().copy()
+        env._steps = int(jaw["steps"])
+        env._started = bool(jaw["started"])
+        env._distance_mm = float(jaw["distance_mm"])
+        env.np_random.bit_generator.state = jaw["np_random"]
+    envs._autoreset[:] = state["autoreset"].numpy()
+
+
+# -- the trainer ------------------------------------------------------------------------------------------------
+class Trainer:
+    """One training run's live state; `train` drives it. Public for tests and tools that step it by hand."""
+
+    def __init__(
+        self,
+        config: SACConfig,
+        subject=None,
+        base_subject=None,
+        endpoints_mm: Mapping[str, Any] | None = None,
+        seed: int = 0,
+    ):
+        self.config = config
+        self.seed = int(seed)
+        self.device = resolve_device(config.device)
+        torch.manual_seed(self.seed)
+        self.rng = np.random.default_rng(self.seed)  # random warm-up actions, replay sampling, relabelling
+        self.envs = JawReachVectorEnv(
+            config.num_envs,
+            seed=self.seed,
+            subject=subject,
+            base_subject=base_subject,
+            endpoints_mm=endpoints_mm,
+            w_u=config.w_u,
+            w_r=config.w_r,
+            w_s=config.w_s,
+            max_steps=config.max_episode_steps,
+            keep_state_across_episodes=config.keep_state_across_episodes,
+            scale_observations=False,  # raw into the replay; the networks scale
+        )
+        first = self.envs.envs[0]
+        self.subject, self.base_subject = first.subject, first.base_subject
+        space = self.envs.single_action_space
+        self.action_low, self.action_high = space.low.astype(np.float32), space.high.astype(np.float32)
+        obs_size = self.envs.single_observation_space.shape[0]
+        self.agent = SAC(config, obs_size, self.action_low, self.action_high, OBSERVATION_SCALE, self.device)
+        self.buffer = ReplayBuffer(
+            config.buffer_size, obs_size, len(self.action_low), config.num_envs, config.relabel_ratio > 0
+        )
+        self._reward_weights = (config.w_u, config.w_r, config.w_s)
+        self.obs, _ = self.envs.reset(seed=self.seed)
+        self.env_ids = np.arange(config.num_envs)
+        self.resetting = np.zeros(config.num_envs, np.bool_)  # jaws the vector env resets on the next step
+        # counters (all restored on resume)
+        self.steps = 0
+        self.episodes = 0
+        self.updates = 0  # this run's updates (agent.updates also counts a warm start's source)
+        self.elapsed_s = 0.0
+        self.recent_final_distances: deque[float] = deque(maxlen=RECENT_EPISODES)
+        self.evaluations: list[Evaluation] = []
+        self.best_score: float | None = None
+        self.best_policy: Policy | None = None
+        self.warm_started = False
+        self.actor_frozen_until = 0  # run updates during which a warm-started actor waits for fresh critics
+        self.last_update = None
+        self.lineage: list[dict[str, Any]] = []
+
+    # -- one vector step ---------------------------------------------------------------------------------------
+    def step(self) -> int:
+        """Act in every jaw, store the real transitions, then run the updates now due; returns new env steps."""
+        cfg = self.config
+        if self.steps < cfg.learning_starts and not self.warm_started:
+            actions = self.rng.uniform(self.action_low, self.action_high, (cfg.num_envs, len(self.action_low)))
+            actions = actions.astype(np.float32)
+        else:
+            actions = self.agent.act(self.obs)
+        next_obs, rewards, terminations, truncations, infos = self.envs.step(actions)
+        # NEXT_STEP autoreset: a jaw whose episode ended last step was reset now; that row is no transition
+        real = ~self.resetting
+        over = terminations | truncations
+        self.resetting = over
+        if real.any():
+            self.buffer.add(
+                self.obs[real],
+                next_obs[real],
+                actions[real],
+                rewards[real],
+                terminations[real],
+                self.env_ids[real],
+                over[real],
+                forces=infos["forces_n"][real] if self.buffer.store_relabelling else None,
+            )
+        ended = over & real
+        self.recent_final_distances.extend(infos["distance_mm"][ended].tolist())
+        self.episodes += int(ended.sum())
+        self.obs = next_obs
+        new_steps = int(real.sum())
+        self.steps += new_steps
+
+        due = int((self.steps - cfg.learning_starts) * cfg.updates_per_step) if self.steps >= cfg.learning_starts else 0
+        while self.updates < due and len(self.buffer) >= cfg.batch_size:
+            self.update()
+        return new_steps
+
+    def update(self) -> None:
+        cfg = self.config
+        idx = self.buffer.sample_indices(self.rng, cfg.batch_size)
+        transitions = self.buffer.transitions(idx)
+        if cfg.relabel_ratio > 0:
+            transitions = relabel_to_final_goal(
+                self.buffer, idx, transitions, cfg.relabel_ratio, self.rng, self._relabelled_reward
+            )
+        dev = self.device
+        batch = Batch(
+            obs=torch.from_numpy(transitions.obs).to(dev),
+            actions=torch.from_numpy(transitions.actions).to(dev),
+            rewards=torch.from_numpy(transitions.rewards).to(dev),
+            next_obs=torch.from_numpy(transitions.next_obs).to(dev),
+            terminations=torch.from_numpy(transitions.terminations).to(dev),
+        )
+        self.last_update = self.agent.update(batch, update_actor=self.updates >= self.actor_frozen_until)
+        self.updates += 1
+
+    def _relabelled_reward(self, distance_mm, forces_n, excitations) -> np.ndarray:
+        w_u, w_r, w_s = self._reward_weights
+        return reward_terms(distance_mm, forces_n, excitations, w_u, w_r, w_s).total.astype(np.float32)
+
+    # -- products ----------------------------------------------------------------------------------------------
+    def metadata(self) -> dict[str, Any]:
+        return {
+            "config": self.config.to_dict(),
+            "subject_model_hash": self.subject.model_hash(),
+            "base_subject_model_hash": self.base_subject.model_hash(),
+            "seed": self.seed,
+            "code_version": code_version(),
+            "steps": self.steps,
+            "episodes": self.episodes,
+            "updates": self.updates,
+            "lifetime_updates": self.agent.updates,
+            "training_seconds": round(self.elapsed_s, 3),
+            "torch_version": torch.__version__,
+            "lineage": list(self.lineage),
+        }
+
+    def policy(self) -> Policy:
+        return Policy(self.agent.actor, self.metadata())
+
+    # -- checkpoints ------------------------------------------------------------------------------------------
+    def save_checkpoint(self, path: Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        buffer_name = f"{path.name}.buffer-{self.steps}.npz"
+        self.buffer.save(path.parent / buffer_name)
+        state = {
+            "format": CHECKPOINT_FORMAT,
+            "config": self.config.to_dict(),
+            "seed": self.seed,
+            "subject_model_hash": self.subject.model_hash(),
+            "agent": self.agent.state_dict(),
+            "policy": self.policy().payload(),
+            "counters": {
+                "steps": self.steps,
+                "episodes": self.episodes,
+                "updates": self.updates,
+                "elapsed_s": self.elapsed_s,
+                "warm_started": self.warm_started,
+                "actor_frozen_until": self.actor_frozen_until,
+            },
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+                "numpy": self.rng.bit_generator.state,
+            },
+            "envs": _env_state(self.envs),
+            "obs": torch.from_numpy(self.obs.copy()),
+            "resetting": torch.from_numpy(self.resetting.copy()),
+            "recent_final_distances": list(self.recent_final_distances),
+            "evaluations": [e.__dict__ for e in self.evaluations],
+            "best_score": self.best_score,
+            "best_policy": self.best_policy.payload() if self.best_policy is not None else None,
+            "lineage": self.lineage,
+            "buffer_file": buffer_name,
+        }
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save(state, tmp)
+        tmp.replace(path)
+        for old in path.parent.glob(f"{path.name}.buffer-*.npz"):
+            if old.name != buffer_name:
+                old.unlink(missing_ok=True)
+        return path
+
+    def load_checkpoint(self, path: Path) -> None:
+        path = Path(path)
+        state = _read_checkpoint(path)
+        saved = SACConfig.from_dict(state["config"])
+        if saved != self.config:
+            now = self.config.to_dict()
+            diff = {k: (v, now[k]) for k, v in saved.to_dict().items() if now[k] != v}
+            raise TrainError(f"checkpoint {path}: trained with a different config (saved, now): {diff}")
+        if state["subject_model_hash"] != self.subject.model_hash():
+            raise TrainError(f"checkpoint {path}: trained on another subject model ({state['subject_model_hash']})")
+        if state["seed"] != self.seed:
+            raise TrainError(f"checkpoint {path}: seed {state['seed']}, this run asked for {self.seed}")
+        buffer_path = path.parent / state["buffer_file"]
+        if not buffer_path.exists():
+            raise TrainError(f"checkpoint {path}: its replay buffer {buffer_path.name} is missing beside it")
+        self.agent.load_state_dict(state["agent"])
+        self.buffer.load(buffer_path)
+        c = state["counters"]
+        self.steps, self.episodes, self.updates = int(c["steps"]), int(c["episodes"]), int(c["updates"])
+        self.elapsed_s = float(c["elapsed_s"])
+        self.warm_started, self.actor_frozen_until = bool(c["warm_started"]), int(c["actor_frozen_until"])
+        torch.set_rng_state(state["rng"]["torch"])
+        if state["rng"]["cuda"] and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(state["rng"]["cuda"])
+        self.rng.bit_generator.state = state["rng"]["numpy"]
+        _set_env_state(self.envs, state["envs"])
+        self.obs = state["obs"].numpy().copy()
+        self.resetting = state["resetting"].numpy().copy()
+        self.recent_final_distances = deque(state["recent_final_distances"], maxlen=RECENT_EPISODES)
+        self.evaluations = [Evaluation(**e) for e in state["evaluations"]]
+        self.best_score = state["best_score"]
+        self.best_policy = Policy._from_payload(state["best_policy"]) if state["best_policy"] else None
+        self.lineage = list(state["lineage"])
+
+    def warm_start(self, path: Path) -> None:
+        """Initialise the networks from a checkpoint (actor + critics) or a policy file (actor only)."""
+        path = Path(path)
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise TrainError(f"init_from: {path} does not exist") from None
+        except Exception as exc:
+            raise TrainError(f"init_from: {path} could not be read ({exc})") from exc
+        if isinstance(payload, dict) and payload.get("format") == CHECKPOINT_FORMAT:
+            source = SACConfig.from_dict(payload["config"])
+            self._check_compatible(source, path)
+            self.agent.load_networks(payload["agent"])
+            self.agent.updates = int(payload["agent"]["updates"])
+            meta = Policy._from_payload(payload["policy"]).metadata
+        else:
+            try:
+                source_policy = Policy.load(path)
+            except PolicyError as exc:
+                raise TrainError(f"init_from: {exc}") from exc
+            meta = source_policy.metadata
+            if "config" in meta:
+                self._check_compatible(SACConfig.from_dict(meta["config"]), path)
+            try:
+                self.agent.actor.load_state_dict(source_policy.actor.state_dict())
+            except RuntimeError as exc:
+                raise TrainError(f"init_from: {path}: its actor does not fit this config ({exc})") from exc
+            self.agent.updates = int(meta.get("lifetime_updates", meta.get("updates", 0)))
+            self.actor_frozen_until = WARM_START_CRITIC_UPDATES
+        self.warm_started = True
+        self.lineage = [*meta.get("lineage", []), _lineage_entry(path, meta)]
+
+    def _check_compatible(self, source: SACConfig, path: Path) -> None:
+        for name in ("hidden", "scale_observations"):
+            if getattr(source, name) != getattr(self.config, name):
+                raise TrainError(
+                    f"init_from: {path} has {name}={getattr(source, name)!r}, this run {getattr(self.config, name)!r}"
+                    " — a warm start needs the same network shape and observation scaling"
+                )
+
+
+def _lineage_entry(path: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "init_from": str(path),
+        "subject_model_hash": meta.get("subject_model_hash"),
+        "steps": meta.get("steps"),
+        "seed": meta.get("seed"),
+        "code_version": meta.get("code_version"),
+    }
+
+
+def _read_checkpoint(path: Path) -> dict[str, Any]:
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise TrainError(f"checkpoint {path} does not exist") from None
+    except Exception as exc:
+        raise TrainError(f"checkpoint {path} could not be read ({exc}); delete it to start afresh") from exc
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise TrainError(f"checkpoint {path}: not a {CHECKPOINT_FORMAT} file")
+    return state
+
+
+# -- the job ----------------------------------------------------------------------------------------------------
+def train(
+    config: SACConfig | None = None,
+    subject=None,
+    base_subject=None,
+    *,
+    endpoints_mm: Mapping[str, Any] | None = None,
+    init_from: str | Path | None = None,
+    total_steps: int | None = None,
+    minutes: float | None = None,
+    seed: int = 0,
+    progress: Callable[[TrainProgress], bool | None] | None = None,
+    progress_every_s: float = 5.0,
+    evaluate: Callable[[Policy], float] | None = None,
+    evaluate_every_steps: int | None = 25_000,
+    evaluate_every_s: float | None = None,
+    checkpoint_path: str | Path | None = None,
+    checkpoint_every_steps: int = 100_000,
+    resume: bool = True,
+) -> TrainResult:
+    """Train a SAC brain for `subject` (default: the reference subject) until `total_steps` env steps or
+    `minutes` of wall-clock (both totals over resumed sessions; at least one is required).
+
+    base_subject: the unedited subject whose envelope end points the targets come from (default: subject);
+    endpoints_mm overrides them (e.g. all eight at one point = a fixed target).
+    progress(TrainProgress) is called every `progress_every_s` seconds and at the end; returning True stops
+    the run (after a checkpoint). evaluate(policy) -> score (lower is better) runs every
+    `evaluate_every_steps` env steps and/or `evaluate_every_s` seconds, and at the end; the best policy is
+    kept (evaluations never touch the training RNGs, so they do not change the run). With checkpoint_path, a
+    checkpoint is written every `checkpoint_every_steps` and at the end, and an existing one is resumed when
+    `resume` (init_from is then ignored: the checkpoint already descends from it). Sets torch's thread count
+    to config.torch_threads for the process.
+    """
+    config = config if config is not None else SACConfig()
+    if total_steps is None and minutes is None:
+        raise TrainError("train: give total_steps or minutes (or both) — a run needs a budget")
+    torch.set_num_threads(config.torch_threads)
+    trainer = Trainer(config, subject, base_subject, endpoints_mm=endpoints_mm, seed=seed)
+    checkpoint = Path(checkpoint_path) if checkpoint_path is not None else None
+    best_path = checkpoint.with_name(checkpoint.name + ".best.pt") if checkpoint is not None else None
+    if checkpoint is not None and resume and checkpoint.exists():
+        trainer.load_checkpoint(checkpoint)
+    elif init_from is not None:
+        trainer.warm_start(Path(init_from))
+
+    budget_s = None if minutes is None else 60.0 * minutes
+    session_start = time.perf_counter()
+    elapsed_before = trainer.elapsed_s
+    next_eval = (
+        math.inf if evaluate_every_steps is None else (trainer.steps // evaluate_every_steps + 1) * evaluate_every_steps
+    )
+    last_eval_s = trainer.elapsed_s
+    next_checkpoint = (trainer.steps // checkpoint_every_steps + 1) * checkpoint_every_steps
+    last_report = time.perf_counter()
+    rate = _Rate(trainer)
+    stopped_early = False
+    last_score: float | None = trainer.evaluations[-1].score if trainer.evaluations else None
+
+    def clock() -> None:
+        trainer.elapsed_s = elapsed_before + (time.perf_counter() - session_start)
+
+    def run_evaluation() -> None:
+        nonlocal last_score
+        policy = trainer.policy()
+        score = float(evaluate(policy))
+        clock()
+        trainer.evaluations.append(Evaluation(trainer.steps, trainer.updates, trainer.elapsed_s, score))
+        last_score = score
+        if math.isfinite(score) and (trainer.best_score is None or score < trainer.best_score):
+            trainer.best_score, trainer.best_policy = score, policy
+            policy.metadata["evaluation"] = score
+            if best_path is not None:
+                policy.save(best_path)
+
+    def report() -> bool:
+        if progress is None:
+            return False
+        clock()
+        snapshot = _snapshot(trainer, total_steps, budget_s, rate, last_score)
+        return bool(progress(snapshot))
+
+    def done() -> bool:
+        clock()
+        return (total_steps is not None and trainer.steps >= total_steps) or (
+            budget_s is not None and trainer.elapsed_s >= budget_s
+        )
+
+    while not done():
+        trainer.step()
+        if evaluate is not None and (
+            trainer.steps >= next_eval
+            or (evaluate_every_s is not None and trainer.elapsed_s - last_eval_s >= evaluate_every_s)
+        ):
+            run_evaluation()
+            last_eval_s = trainer.elapsed_s
+            while trainer.steps >= next_eval:
+                next_eval += evaluate_every_steps
+        if checkpoint is not None and trainer.steps >= next_checkpoint:
+            clock()
+            trainer.save_checkpoint(checkpoint)
+            next_checkpoint += checkpoint_every_steps
+        if progress is not None and time.perf_counter() - last_report >= progress_every_s:
+            last_report = time.perf_counter()
+            rate.mark()
+            if report():
+                stopped_early = True
+                break
+
+    if evaluate is not None and (not trainer.evaluations or trainer.evaluations[-1].steps != trainer.steps):
+        run_evaluation()
+    clock()
+    if checkpoint is not None:
+        trainer.save_checkpoint(checkpoint)
+    rate.mark()
+    report()
+    return TrainResult(
+        policy=trainer.policy(),
+        best_policy=trainer.best_policy,
+        best_score=trainer.best_score,
+        evaluations=list(trainer.evaluations),
+        steps=trainer.steps,
+        episodes=trainer.episodes,
+        updates=trainer.updates,
+        elapsed_s=trainer.elapsed_s,
+        stopped_early=stopped_early,
+        checkpoint_path=checkpoint,
+    )
+
+
+class _Rate:
+    """Steps and updates per second over about the latest RATE_WINDOW_S (what the ETA extrapolates): long
+    enough that an evaluation or a checkpoint inside it does not make the rate jump."""
+
+    def __init__(self, trainer: Trainer):
+        self.trainer = trainer
+        self.samples: deque[tuple[float, int, int]] = deque([(time.perf_counter(), trainer.steps, trainer.updates)])
+        self.steps_per_s = self.updates_per_s = 0.0
+
+    def mark(self) -> None:
+        now = time.perf_counter()
+        self.samples.append((now, self.trainer.steps, self.trainer.updates))
+        while len(self.samples) > 2 and now - self.samples[1][0] >= RATE_WINDOW_S:
+            self.samples.popleft()
+        t0, steps0, updates0 = self.samples[0]
+        if now > t0:
+            self.steps_per_s = (self.trainer.steps - steps0) / (now - t0)
+            self.updates_per_s = (self.trainer.updates - updates0) / (now - t0)
+
+
+def _snapshot(
+    trainer: Trainer, total_steps: int | None, budget_s: float | None, rate: _Rate, last_score: float | None
+) -> TrainProgress:
+    etas = []
+    if total_steps is not None and rate.steps_per_s > 0:
+        etas.append(max(total_steps - trainer.steps, 0) / rate.steps_per_s)
+    if budget_s is not None:
+        etas.append(max(budget_s - trainer.elapsed_s, 0.0))
+    distances = trainer.recent_final_distances
+    u = trainer.last_update
+    return TrainProgress(
+        steps=trainer.steps,
+        total_steps=total_steps,
+        episodes=trainer.episodes,
+        updates=trainer.updates,
+        recent_median_final_distance_mm=float(np.median(distances)) if distances else math.nan,
+        elapsed_s=trainer.elapsed_s,
+        eta_s=min(etas) if etas else None,
+        steps_per_s=rate.steps_per_s,
+        updates_per_s=rate.updates_per_s,
+        last_evaluation=last_score,
+        best_evaluation=trainer.best_score,
+        critic_loss=None if u is None else float(u.critic_loss),
+        entropy=None if u is None else float(u.entropy),
+        alpha=None if u is None else float(u.alpha),
+    )

@@ -1,0 +1,213 @@
+"""Specification of the SAC core (app.rl.sac): the paper's defaults, the squashed Gaussian, the update."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy import stats
+
+from app.rl.sac import (
+    SAC,
+    Actor,
+    Batch,
+    SACConfig,
+    learning_rate_at,
+    polyak_update,
+    shipped_recipe,
+    squashed_gaussian_log_prob,
+)
+
+OBS, ACT = 33, 24
+LOW, HIGH = np.full(ACT, -0.1, np.float32), np.full(ACT, 0.1, np.float32)
+EPS32 = torch.finfo(torch.float32).eps
+
+
+def small_agent(**overrides) -> SAC:
+    torch.manual_seed(0)
+    config = SACConfig(hidden=(32, 32), batch_size=16, scale_observations=True, **overrides)
+    return SAC(config, OBS, LOW, HIGH, np.linspace(0.01, 1, OBS).astype(np.float32))
+
+
+def random_batch(n: int = 16, seed: int = 0) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    return Batch(
+        obs=torch.randn(n, OBS, generator=g) * 10,
+        actions=(torch.rand(n, ACT, generator=g) - 0.5) * 0.2,
+        rewards=torch.randn(n, generator=g) * 100,
+        next_obs=torch.randn(n, OBS, generator=g) * 10,
+        terminations=(torch.rand(n, generator=g) < 0.2).float(),
+    )
+
+
+# -- the recipe ----------------------------------------------------------------------------------------------
+def test_config_defaults_are_the_papers_recipe():
+    c = SACConfig()
+    assert c.hidden == (256, 256)
+    assert (c.gamma, c.tau, c.alpha, c.autotune) == (0.99, 0.005, 0.3, False)
+    assert (c.learning_rate, c.learning_rate_decay, c.learning_rate_floor) == (1e-3, 0.999995, 4e-4)
+    assert (c.buffer_size, c.batch_size) == (1_000_000, 256)
+    assert (c.num_envs, c.updates_per_step) == (1, 1.0)  # one jaw, one update per env step
+    assert (c.w_u, c.w_r, c.w_s) == (100.0, 0.5, 0.0) and c.relabel_ratio == 0.0
+
+
+def test_every_config_field_has_a_docstring():
+    import ast
+    import inspect
+
+    import app.rl.sac as sac
+
+    tree = ast.parse(inspect.getsource(sac.SACConfig))
+    body = tree.body[0].body
+    for i, node in enumerate(body):
+        if isinstance(node, ast.AnnAssign):
+            after = body[i + 1] if i + 1 < len(body) else None
+            assert isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant), node.target.id
+
+
+def test_config_round_trips_through_a_dict_and_refuses_unknown_fields():
+    c = shipped_recipe()
+    assert SACConfig.from_dict(c.to_dict()) == c
+    with pytest.raises(ValueError, match="unknown field"):
+        SACConfig.from_dict({**c.to_dict(), "warp_drive": True})
+    with pytest.raises(ValueError, match="updates_per_step"):
+        SACConfig(updates_per_step=0)
+
+
+def test_networks_are_xavier_initialised_with_zero_biases():
+    agent = small_agent()
+    for net in (agent.actor.net, agent.qf1.net, agent.qf2.net):
+        for layer in net:
+            if isinstance(layer, torch.nn.Linear):
+                fan_out, fan_in = layer.weight.shape
+                bound = math.sqrt(6.0 / (fan_in + fan_out))  # Xavier-uniform's limit
+                assert layer.weight.abs().max() <= bound
+                assert layer.weight.abs().max() > 0.9 * bound  # uniform over the whole range, not shrunk
+                assert torch.all(layer.bias == 0)
+
+
+# -- the squashed Gaussian -------------------------------------------------------------------------------------
+def test_log_prob_is_the_change_of_variables_through_scaled_tanh():
+    # independent: scipy's normal log-density of u minus log |da/du| by central finite differences, float64
+    rng = np.random.default_rng(1)
+    mean, log_std = rng.normal(0, 1, (5, ACT)), rng.uniform(-2, 0.5, (5, ACT))
+    u = mean + np.exp(log_std) * rng.normal(0, 1, (5, ACT)) * 2  # also out in tanh's tails
+    scale = 0.1
+
+    def squash(x):
+        return scale * np.tanh(x)
+
+    h = 1e-6
+    jacobian = (squash(u + h) - squash(u - h)) / (2 * h)
+    expected = (stats.norm.logpdf(u, mean, np.exp(log_std)) - np.log(jacobian)).sum(axis=1)
+    got = squashed_gaussian_log_prob(
+        torch.tensor(u), torch.tensor(mean), torch.tensor(log_std), torch.tensor(scale, dtype=torch.float64)
+    ).numpy()
+    # finite differences are good to ~1e-9 relative per entry; 24 entries summed
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
+
+
+def test_squashed_density_integrates_to_one_over_the_action_box():
+    # one action dimension: ∫ p(a) da over [-0.1, 0.1] = 1 only if the action scale enters the Jacobian
+    mean, log_std = torch.tensor([[0.4]], dtype=torch.float64), torch.tensor([[-0.3]], dtype=torch.float64)
+    a = torch.linspace(-0.1, 0.1, 400_001, dtype=torch.float64)[1:-1]
+    u = torch.atanh(a / 0.1).unsqueeze(-1)
+    density = squashed_gaussian_log_prob(u, mean, log_std, torch.tensor(0.1, dtype=torch.float64)).exp()
+    integral = torch.trapezoid(density, a).item()
+    assert integral == pytest.approx(1.0, abs=1e-4)  # the grid stops 5e-7 short of each edge
+
+
+def test_actor_samples_inside_the_box_and_acts_deterministically_with_tanh_of_the_mean():
+    agent = small_agent()
+    obs = torch.randn(64, OBS) * 20
+    actions, log_prob = agent.actor.sample(obs)
+    assert actions.shape == (64, ACT) and log_prob.shape == (64,)
+    assert torch.all(actions.abs() <= 0.1)
+    mean, _ = agent.actor(obs)
+    torch.testing.assert_close(agent.actor.deterministic(obs), 0.1 * torch.tanh(mean), rtol=0, atol=1e-8)
+    a1, a2 = agent.act(obs.numpy(), deterministic=True), agent.act(obs.numpy(), deterministic=True)
+    np.testing.assert_array_equal(a1, a2)
+
+
+def test_actor_scales_observations_inside_the_network():
+    scale = torch.linspace(0.01, 1, OBS)
+    torch.manual_seed(0)
+    scaled = Actor(OBS, ACT, (8,), scale, torch.tensor(LOW), torch.tensor(HIGH))
+    torch.manual_seed(0)
+    plain = Actor(OBS, ACT, (8,), torch.ones(OBS), torch.tensor(LOW), torch.tensor(HIGH))
+    obs = torch.randn(4, OBS)
+    torch.testing.assert_close(scaled.deterministic(obs), plain.deterministic(obs * scale))
+
+
+# -- the update ----------------------------------------------------------------------------------------------
+def test_polyak_update_is_exact():
+    torch.manual_seed(0)
+    target, source = [torch.randn(50, 40), torch.randn(40)], [torch.randn(50, 40), torch.randn(40)]
+    before = [t.clone() for t in target]
+    polyak_update(target, source, 0.005)
+    for t, t0, s in zip(target, before, source, strict=True):
+        expected = t0.double() * 0.995 + s.double() * 0.005
+        # one rounding each for the scale and the add: within 2 float32 ulps of the terms' magnitude
+        bound = 2 * EPS32 * (t0.double().abs() * 0.995 + s.double().abs() * 0.005)
+        assert torch.all((t.double() - expected).abs() <= bound)
+    copy = [torch.zeros(3)]
+    polyak_update(copy, [torch.tensor([1.0, -2.0, 3.5])], 1.0)
+    assert torch.equal(copy[0], torch.tensor([1.0, -2.0, 3.5]))
+
+
+def test_one_update_moves_critics_and_actor_and_the_targets_by_tau():
+    agent = small_agent()
+    critic_before = [p.detach().clone() for p in agent.critic_params]
+    target_before = [p.detach().clone() for p in agent.target_params]
+    actor_before = [p.detach().clone() for p in agent.actor.parameters()]
+    info = agent.update(random_batch())
+    for value in (info.critic_loss, info.actor_loss, info.entropy, info.q_mean):
+        assert value.shape == () and torch.isfinite(value)
+    assert agent.updates == 1
+    assert any(not torch.equal(a, b) for a, b in zip(critic_before, agent.critic_params, strict=True))
+    assert any(not torch.equal(a, b) for a, b in zip(actor_before, agent.actor.parameters(), strict=True))
+    for t, t0, c in zip(agent.target_params, target_before, agent.critic_params, strict=True):
+        expected = 0.995 * t0.double() + 0.005 * c.detach().double()
+        torch.testing.assert_close(t.detach().double(), expected, rtol=0, atol=1e-7)
+
+
+def test_q_networks_map_a_batch_to_one_value_per_transition():
+    agent = small_agent()
+    b = random_batch(n=7)
+    assert agent.qf1(b.obs, b.actions).shape == (7,)
+    assert agent.qf2_target(b.next_obs, b.actions).shape == (7,)
+
+
+def test_critic_only_updates_leave_the_actor_alone():
+    agent = small_agent()
+    before = [p.detach().clone() for p in agent.actor.parameters()]
+    agent.update(random_batch(), update_actor=False)
+    assert all(torch.equal(a, b) for a, b in zip(before, agent.actor.parameters(), strict=True))
+
+
+def test_autotune_moves_alpha_and_fixed_alpha_stays():
+    fixed, tuned = small_agent(), small_agent(autotune=True)
+    for seed in range(3):
+        fixed.update(random_batch(seed=seed))
+        tuned.update(random_batch(seed=seed))
+    assert float(fixed.alpha) == pytest.approx(0.3)
+    assert float(tuned.alpha) != pytest.approx(0.3, abs=1e-6)
+
+
+def test_learning_rate_decays_per_update_to_the_floor():
+    c = SACConfig()
+    assert learning_rate_at(c, 0) == 1e-3
+    assert learning_rate_at(c, 1) == pytest.approx(1e-3 * 0.999995)
+    floor_at = math.ceil(math.log(0.4) / math.log(0.999995))  # 183,258 updates
+    assert learning_rate_at(c, floor_at - 1000) > 4e-4
+    assert learning_rate_at(c, floor_at) == 4e-4 and learning_rate_at(c, 10**7) == 4e-4
+    # and the optimisers use it: a fast decay reaches the floor within a few updates
+    agent = small_agent(learning_rate_decay=0.5)
+    lrs = []
+    for seed in range(4):
+        agent.update(random_batch(seed=seed))
+        lrs.append(agent.actor_optimizer.param_groups[0]["lr"])
+    assert lrs == pytest.approx([1e-3, 5e-4, 4e-4, 4e-4])
+    assert agent.critic_optimizer.param_groups[0]["lr"] == 4e-4

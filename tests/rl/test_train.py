@@ -1,0 +1,216 @@
+"""Specification of the training loop (app.rl.train): bit-exact resume, selection by evaluation, progress,
+warm starts, and a real jaw learning to reach a target."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from app.rl.policy import Policy
+from app.rl.sac import SACConfig
+from app.rl.train import WARM_START_CRITIC_UPDATES, Trainer, TrainError, TrainProgress
+from app.rl.train import train as _train
+from app.sim.env import JawReachEnv, paper_endpoints_mm
+from app.sim.reference import reference_subject
+
+# Tiny networks and short episodes: these tests are about the loop, not about learning (except the last one).
+TINY = SACConfig(
+    hidden=(16, 16),
+    batch_size=32,
+    buffer_size=5_000,
+    learning_starts=60,
+    num_envs=2,
+    updates_per_step=0.5,
+    max_episode_steps=25,
+    scale_observations=True,
+)
+
+
+# The paper's end points: these tests must not wait for (or depend on) an envelope search.
+ENDPOINTS = paper_endpoints_mm(reference_subject())
+
+
+def train(*args, **kwargs):
+    kwargs.setdefault("endpoints_mm", ENDPOINTS)
+    return _train(*args, **kwargs)
+
+
+def make_trainer(config=None, seed=0) -> Trainer:
+    return Trainer(config or TINY, endpoints_mm=ENDPOINTS, seed=seed)
+
+
+def tensors_of(obj, prefix=""):
+    """Every tensor/array in a nested checkpoint dict, by path."""
+    out = {}
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            out.update(tensors_of(v, f"{prefix}/{k}"))
+    elif isinstance(obj, list | tuple):
+        for i, v in enumerate(obj):
+            out.update(tensors_of(v, f"{prefix}/{i}"))
+    elif isinstance(obj, torch.Tensor):
+        out[prefix] = obj
+    else:
+        out[prefix] = obj
+    return out
+
+
+def assert_checkpoints_identical(path_a, path_b):
+    a, b = torch.load(path_a, weights_only=True), torch.load(path_b, weights_only=True)
+    for key in ("agent", "rng", "envs", "obs", "resetting", "counters", "recent_final_distances"):
+        ta, tb = tensors_of(a[key]), tensors_of(b[key])
+        assert ta.keys() == tb.keys(), key
+        for name in ta:
+            if name.endswith("elapsed_s"):
+                continue  # wall-clock
+            va, vb = ta[name], tb[name]
+            if isinstance(va, torch.Tensor):
+                assert torch.equal(va, vb), f"{key}{name} differs"
+            else:
+                assert va == vb, f"{key}{name}: {va!r} != {vb!r}"
+    with np.load(path_a.parent / a["buffer_file"]) as ba, np.load(path_b.parent / b["buffer_file"]) as bb:
+        assert ba.files == bb.files
+        for name in ba.files:
+            np.testing.assert_array_equal(ba[name], bb[name], err_msg=name)
+
+
+# -- resume ----------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "overrides",
+    [{}, {"keep_state_across_episodes": False, "relabel_ratio": 0.2}, {"num_envs": 1, "updates_per_step": 1.0}],
+    ids=["continuous", "reset-each-episode+relabel", "paper-one-jaw"],
+)
+def test_resuming_from_a_checkpoint_is_bit_exact_on_cpu(tmp_path, overrides):
+    config = SACConfig(**{**TINY.to_dict(), **overrides})
+    straight, split = tmp_path / "straight.pt", tmp_path / "split.pt"
+    train(config, total_steps=300, seed=1, checkpoint_path=straight)
+    half = train(config, total_steps=150, seed=1, checkpoint_path=split)
+    assert 150 <= half.steps < 153 and half.updates > 20  # updates happened before the break
+    rest = train(config, total_steps=300, seed=1, checkpoint_path=split)
+    assert rest.steps >= 300 and rest.episodes > 10  # episode ends (and autoresets) on both sides of the break
+    assert_checkpoints_identical(straight, split)
+
+
+def test_a_checkpoint_from_another_config_is_refused(tmp_path):
+    path = tmp_path / "run.pt"
+    train(TINY, total_steps=80, checkpoint_path=path)
+    other = SACConfig(**{**TINY.to_dict(), "alpha": 0.1})
+    with pytest.raises(TrainError, match=r"different config.*alpha"):
+        train(other, total_steps=160, checkpoint_path=path)
+    train(other, total_steps=80, checkpoint_path=path, resume=False)  # explicitly starting afresh is fine
+
+
+def test_checkpoints_keep_only_their_own_replay_file(tmp_path):
+    path = tmp_path / "run.pt"
+    train(TINY, total_steps=200, checkpoint_path=path, checkpoint_every_steps=50)
+    assert [p.name for p in tmp_path.glob("run.pt.buffer-*.npz")] == [torch.load(path)["buffer_file"]]
+
+
+# -- evaluation, progress --------------------------------------------------------------------------------------
+def test_the_best_evaluated_policy_is_kept_and_saved(tmp_path):
+    scores = [3.0, 1.0, 2.0, 5.0]
+    probe = np.random.default_rng(0).normal(0, 5, (4, 33)).astype(np.float32)
+    seen = []
+
+    def evaluate(policy: Policy) -> float:
+        seen.append(policy.act(probe))
+        return scores[len(seen) - 1] if len(seen) <= len(scores) else 9.0
+
+    path = tmp_path / "run.pt"
+    result = train(TINY, total_steps=400, evaluate=evaluate, evaluate_every_steps=100, checkpoint_path=path)
+    assert [e.score for e in result.evaluations] == scores
+    assert result.best_score == 1.0
+    np.testing.assert_array_equal(result.best_policy.act(probe), seen[1])
+    np.testing.assert_array_equal(Policy.load(tmp_path / "run.pt.best.pt").act(probe), seen[1])
+    assert not np.array_equal(seen[1], seen[3])  # the policy did change after the best one
+
+
+def test_progress_reports_counts_and_can_stop_the_run(tmp_path):
+    reports: list[TrainProgress] = []
+
+    def progress(p: TrainProgress) -> bool:
+        reports.append(p)
+        return p.steps >= 120
+
+    result = train(TINY, total_steps=10_000, progress=progress, progress_every_s=0.0, checkpoint_path=tmp_path / "r.pt")
+    assert result.stopped_early and 120 <= result.steps < 125
+    last = reports[-1]
+    assert last.steps == result.steps and last.total_steps == 10_000 and last.updates == result.updates
+    assert last.episodes >= 4 and math.isfinite(last.recent_median_final_distance_mm)
+    assert last.eta_s is not None and last.eta_s > 0 and last.elapsed_s > 0
+    assert (tmp_path / "r.pt").exists()  # stopping writes a checkpoint to resume from
+
+
+def test_a_run_needs_a_budget():
+    with pytest.raises(TrainError, match="total_steps or minutes"):
+        train(TINY)
+
+
+# -- warm start ------------------------------------------------------------------------------------------------
+def test_warm_start_from_a_checkpoint_takes_actor_and_critics_but_fresh_optimisers_and_replay(tmp_path):
+    source = tmp_path / "pre-op.pt"
+    train(TINY, total_steps=200, checkpoint_path=source)
+    saved = torch.load(source, weights_only=True)["agent"]
+    trainer = make_trainer(seed=5)
+    trainer.warm_start(source)
+    for name in ("actor", "qf1", "qf2", "qf1_target", "qf2_target"):
+        for k, v in getattr(trainer.agent, name).state_dict().items():
+            assert torch.equal(v, saved[name][k]), f"{name}.{k}"
+    assert trainer.agent.critic_optimizer.state_dict()["state"] == {}
+    assert len(trainer.buffer) == 0 and trainer.steps == 0
+    assert trainer.agent.updates == saved["updates"]  # the learning-rate schedule continues
+    assert trainer.lineage[-1]["init_from"] == str(source)
+    assert trainer.actor_frozen_until == 0
+
+
+def test_warm_start_from_an_actor_only_policy_holds_the_actor_while_fresh_critics_learn(tmp_path):
+    result = train(TINY, total_steps=200)
+    path = result.policy.save(tmp_path / "brain.pt")
+    trainer = make_trainer(seed=5)
+    before = [p.detach().clone() for p in trainer.agent.qf1.parameters()]
+    trainer.warm_start(path)
+    probe = np.random.default_rng(0).normal(0, 5, (4, 33)).astype(np.float32)
+    np.testing.assert_array_equal(trainer.policy().act(probe), result.policy.act(probe))
+    assert all(torch.equal(a, b) for a, b in zip(before, trainer.agent.qf1.parameters(), strict=True))
+    assert trainer.actor_frozen_until == WARM_START_CRITIC_UPDATES
+    while trainer.updates < 5:
+        trainer.step()
+    np.testing.assert_array_equal(trainer.policy().act(probe), result.policy.act(probe))
+
+
+def test_warm_start_refuses_a_differently_shaped_brain(tmp_path):
+    path = train(TINY, total_steps=80).policy.save(tmp_path / "brain.pt")
+    with pytest.raises(TrainError, match="hidden"):
+        make_trainer(SACConfig(**{**TINY.to_dict(), "hidden": (8, 8)})).warm_start(path)
+
+
+# -- learning --------------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_sac_learns_to_hold_the_incisor_5_mm_below_icp_against_gravity():
+    """A real jaw, a real SAC (2×256 nets, 8 jaws at 0.25 updates per step, a short warm-up), 4k updates.
+
+    Every episode asks for the same point 5 mm below ICP. Doing nothing, the jaw sags to ~11 mm below ICP
+    (5.9 mm off); clenching everything stays near ICP (6.0 mm off); holding 5 mm down needs a small, balanced
+    closer tone found by feedback. 2 mm is well clear of both failure modes and leaves room for the ±0.5–1 mm
+    swing between consecutive evaluations at this stage; measured 0.6–0.9 mm best over seeds 0 and 1.
+    """
+    target = np.array(reference_subject().incisor_mm) + np.array([0.0, 0.0, -5.0])
+    everywhere = {name: target for name in ENDPOINTS}  # every sampled target is this point
+
+    def final_distance_mm(policy: Policy) -> float:
+        env = JawReachEnv(endpoints_mm=everywhere)
+        obs, info = env.reset(seed=0, options={"target_mm": target})
+        for _ in range(env.max_steps):  # 1 s from ICP at rest, zero excitation
+            obs, _, _, _, info = env.step(policy.act(obs))
+        return info["distance_mm"]
+
+    config = SACConfig(scale_observations=True, num_envs=8, updates_per_step=0.25, learning_starts=2_000)
+    result = _train(
+        config, endpoints_mm=everywhere, total_steps=18_000, evaluate=final_distance_mm, evaluate_every_steps=3_000
+    )
+    assert result.updates == 4_000
+    assert final_distance_mm(result.best_policy) == pytest.approx(result.best_score)  # deterministic
+    assert result.best_score < 2.0, [round(e.score, 2) for e in result.evaluations]
