@@ -12,8 +12,26 @@ without the agility and range-of-motion runs so that it is cheap enough to repea
 distance, the protocol's median error. Where app.planner.protocol is missing, a local stand-in is used (the 8
 end points and 8 fixed Dirichlet combinations). The best policy of each recipe is finally measured with the full
 `run_protocol`. "Time to X mm" is the first evaluation at or below X (evaluations swing
-by ±0.5–1 mm, so the best so far is printed too). Wall-clock depends on what else the box runs: every row
-also reports env steps and updates, which do not.
+by ±0.5–1 mm, so the first where the median of 3 consecutive ones is below is printed too). Wall-clock depends
+on what else the box runs: every row also reports env steps and updates, which do not. `--table a.json b.json`
+reprints the table of earlier `--out` files.
+
+Measured (2 cores shared with other work, load average 2–5: one 2×256 update took ~16–25 ms instead of the
+14 ms it takes on an idle core; 10 minutes per run; all 2×256 with observations scaled unless noted; "reset" =
+every episode starts at ICP, "continuous" = the jaw carries on across episodes as in the paper). Cells: minutes
+and thousands of updates at the first evaluation at or below the threshold.
+
+| recipe | seed | updates/s | 5 mm | 2 mm | 1 mm | best in 10 min |
+|---|---|---|---|---|---|---|
+| paper: 1 jaw, 1 update/step, continuous | 0 | 51 | 1.0 min, 3.5k | — | — | 2.12 mm |
+| **shipped**: 8 jaws, 0.25 updates/step, continuous | 0 | 63 | 1.0 min, 3.9k | 3.6 min, 13k | — | 1.15 mm |
+| 8 jaws, 0.25, reset | 0 | 41 | 1.0 min, 2.5k | 4.2 min, 10k | 8.4 min, 20k | 0.83 mm |
+| 8 jaws, 0.25, reset | 1 | 41 | 1.0 min, 2.4k | 1.6 min, 3.9k | — (1.04 at 8.3 min) | 1.04 mm |
+| 8 jaws, 0.25, reset, 2×128 | 0 | 79 | 1.0 min, 4.9k | 6.2 min, 30k | 10.0 min, 46k | 0.88 mm |
+| **quick**: 16 jaws, 0.125, reset | 0 | 53 | 1.0 min, 2.9k | 1.0 min, 2.9k | 7.7 min, 23k | 0.80 mm |
+| **quick**: 16 jaws, 0.125, reset | 1 | 53 | 0.5 min, 1.4k | 1.0 min, 3.1k | 6.2 min, 20k | 0.78 mm |
+
+Every recipe misses PR (11–20 mm) and the targets between PR and E; the median is over 21 targets, so it holds.
 """
 
 from __future__ import annotations
@@ -29,7 +47,7 @@ import numpy as np
 import torch
 
 from app.rl.policy import Policy
-from app.rl.sac import SACConfig, paper_recipe, shipped_recipe
+from app.rl.sac import SACConfig, paper_recipe, quick_recipe, shipped_recipe
 from app.rl.train import TrainProgress, train
 from app.sim.env import ENDPOINT_NAMES, JawReachEnv
 from app.sim.envelope import envelope_for
@@ -38,7 +56,7 @@ from app.sim.reference import reference_subject
 THRESHOLDS_MM = (5.0, 2.0, 1.0)
 N_INTERIOR_TARGETS = 8
 STEPS_PER_TARGET = 100
-RECIPES = {"paper": paper_recipe, "shipped": shipped_recipe}
+RECIPES = {"paper": paper_recipe, "shipped": shipped_recipe, "quick": quick_recipe}
 
 
 def protocol_targets_mm() -> tuple[tuple[str, ...], np.ndarray, str]:
@@ -154,10 +172,6 @@ def run_recipe(name: str, config: SACConfig, minutes: float, eval_every_s: float
         {"elapsed_s": e.elapsed_s, "steps": e.steps, "updates": e.updates, "score_mm": e.score}
         for e in result.evaluations
     ]
-    reached = {}
-    for threshold in THRESHOLDS_MM:
-        first = next((e for e in evaluations if e["score_mm"] <= threshold), None)
-        reached[threshold] = first
     train_s = result.elapsed_s - t_eval[0]
     best_per_target = []
     if result.best_policy is not None:
@@ -181,20 +195,46 @@ def run_recipe(name: str, config: SACConfig, minutes: float, eval_every_s: float
         "best_mm": result.best_score,
         "best_per_target_mm": dict(zip(protocol.names, best_per_target, strict=True)),
         "targets": protocol.source,
-        "reached": {str(k): v for k, v in reached.items()},
         "evaluations": evaluations,
     }
 
 
-def fmt_reached(r) -> str:
-    if r is None:
-        return "—"
-    return f"{r['elapsed_s'] / 60:.1f} min / {r['steps'] / 1e3:.0f}k st / {r['updates'] / 1e3:.0f}k upd"
+def first_reaching(evaluations: list[dict], threshold_mm: float, window: int = 1) -> dict | None:
+    """The first evaluation from which the median of the latest `window` evaluations is at or below the
+    threshold (window 1: the first lucky one; 3: sustained, robust to the ±0.5–1 mm swing)."""
+    for i in range(window - 1, len(evaluations)):
+        recent = [e["score_mm"] for e in evaluations[i - window + 1 : i + 1]]
+        if float(np.median(recent)) <= threshold_mm:
+            return evaluations[i]
+    return None
+
+
+def fmt_cell(evaluations: list[dict], threshold_mm: float) -> str:
+    first, sustained = first_reaching(evaluations, threshold_mm), first_reaching(evaluations, threshold_mm, 3)
+
+    def one(e):
+        if e is None:
+            return "—"
+        return f"{e['elapsed_s'] / 60:.1f} min, {e['steps'] / 1e3:.0f}k st, {e['updates'] / 1e3:.1f}k upd"
+
+    return f"{one(first)} / {one(sustained)}"
+
+
+def print_table(results: list[dict]) -> None:
+    print("Each 'to X mm' cell: first evaluation at or below X / first where the median of 3 consecutive is.\n")
+    print("| recipe | seed | env steps/s | updates/s | to 5 mm | to 2 mm | to 1 mm | best (mm) | budget |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in results:
+        cells = [fmt_cell(r["evaluations"], t) for t in THRESHOLDS_MM]
+        print(
+            f"| {r['recipe']} | {r['seed']} | {r['steps_per_s']:.0f} | {r['updates_per_s']:.1f} | "
+            f"{' | '.join(cells)} | {r['best_mm']:.2f} | {r['elapsed_s'] / 60:.1f} min |"
+        )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--recipes", default="shipped,paper", help="comma-separated: shipped, paper")
+    ap.add_argument("--recipes", default="shipped,paper", help="comma-separated: shipped, quick, paper")
     ap.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget per recipe")
     ap.add_argument("--eval-every-s", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
@@ -202,7 +242,12 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], help="SACConfig override for every recipe, key=value")
     ap.add_argument("--label", default="", help="appended to recipe names in the table")
     ap.add_argument("--out", default="", help="write all figures as JSON here")
+    ap.add_argument("--table", nargs="+", metavar="JSON", help="only print the table of earlier --out files")
     args = ap.parse_args()
+    if args.table:
+        results = [r for path in args.table for r in json.load(open(path))]
+        print_table(results)
+        return
     overrides = overrides_from(args.set)
     torch.set_num_threads(1)
 
@@ -214,14 +259,7 @@ def main() -> None:
 
     load = os.getloadavg()[0]
     print(f"\nload average at the end: {load:.1f} on {os.cpu_count()} cores (other work slows every figure)\n")
-    print("| recipe | env steps/s | updates/s | to 5 mm | to 2 mm | to 1 mm | best median (mm) | budget |")
-    print("|---|---|---|---|---|---|---|---|")
-    for r in results:
-        cells = [fmt_reached(r["reached"][str(t)]) for t in THRESHOLDS_MM]
-        print(
-            f"| {r['recipe']} | {r['steps_per_s']:.0f} | {r['updates_per_s']:.1f} | {' | '.join(cells)} | "
-            f"{r['best_mm']:.2f} | {r['elapsed_s'] / 60:.1f} min |"
-        )
+    print_table(results)
     if args.out:
         with open(args.out, "w") as f:
             json.dump(results, f, indent=1)

@@ -211,6 +211,6 @@ def test_sac_learns_to_hold_the_incisor_5_mm_below_icp_against_gravity():
     result = _train(
         config, endpoints_mm=everywhere, total_steps=18_000, evaluate=final_distance_mm, evaluate_every_steps=3_000
     )
-    assert result.updates == 4_000
-    assert final_distance_mm(result.best_policy) == pytest.approx(result.best_score)  # deterministic
     assert result.best_score < 2.0, [round(e.score, 2) for e in result.evaluations]
+    assert final_distance_mm(result.best_policy) == pytest.approx(result.best_score)  # deterministic
+    assert 4_000 <= result.updates <= 4_002  # (18,000 − 2,000) × 0.25, give or take the last vector step
