@@ -23,7 +23,6 @@ means a new PROTOCOL_VERSION: results of different versions are not comparable.
 from __future__ import annotations
 
 import csv
-import subprocess
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -37,6 +36,7 @@ from app.sim.anatomy import MUSCLE_NAMES, Subject
 from app.sim.edits import Edit, apply_edits, parse_plan
 from app.sim.env import ENV_STEP_S, N_MUSCLES, EnvError, JawReachEnv
 from app.sim.envelope import ENDPOINTS, Envelope, envelope_for
+from app.version import code_version
 
 PROTOCOL_VERSION = "1"
 STEPS_PER_TARGET = 100  # 1 s per target at 10 ms per env step
@@ -329,28 +329,6 @@ def protocol_metrics(trajectories: ProtocolTrajectories) -> dict:
 
 
 # -- provenance ----------------------------------------------------------------------------------------------
-def code_version() -> str:
-    """`git describe --always --dirty` of the checkout this code runs from, else the package version."""
-    from app import __version__
-
-    root = Path(__file__).resolve().parents[2]
-    if (root / ".git").exists():
-        try:
-            out = subprocess.run(
-                ["git", "describe", "--always", "--dirty"],
-                cwd=root,
-                capture_output=True,
-                text=True,
-                timeout=10,
-                check=True,
-            ).stdout.strip()
-            if out:
-                return out
-        except (OSError, subprocess.SubprocessError):
-            pass
-    return __version__
-
-
 def _jsonable(value):
     if isinstance(value, np.ndarray):
         return value.tolist()

@@ -8,16 +8,13 @@ training config, subject model hash, seed, code version, steps, training seconds
 from __future__ import annotations
 
 import copy
-import functools
 import json
-import subprocess
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-import app
 from app.rl.sac import Actor
 
 POLICY_FORMAT = "posselt-policy/1"
@@ -25,20 +22,6 @@ POLICY_FORMAT = "posselt-policy/1"
 
 class PolicyError(ValueError):
     """A policy file could not be read or an observation could not be acted on; the message says which."""
-
-
-@functools.cache
-def code_version() -> str:
-    """`git describe --always --dirty` of the source tree, or app.__version__ where there is no git checkout."""
-    root = Path(app.__file__).resolve().parent.parent
-    try:
-        out = subprocess.run(
-            ["git", "describe", "--always", "--dirty"], cwd=root, capture_output=True, text=True, timeout=10
-        )
-    except (OSError, subprocess.SubprocessError):
-        return app.__version__
-    described = out.stdout.strip()
-    return described if out.returncode == 0 and described else app.__version__
 
 
 class Policy:

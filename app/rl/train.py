@@ -35,9 +35,10 @@ import numpy as np
 import torch
 
 from app.rl.buffer import ReplayBuffer, relabel_to_final_goal
-from app.rl.policy import Policy, PolicyError, code_version
+from app.rl.policy import Policy, PolicyError
 from app.rl.sac import SAC, Batch, SACConfig
 from app.sim.env import OBSERVATION_SCALE, JawReachVectorEnv, reward_terms
+from app.version import code_version
 
 CHECKPOINT_FORMAT = "posselt-checkpoint/1"
 RECENT_EPISODES = 100  # the progress report's median final distance is over this many latest episodes

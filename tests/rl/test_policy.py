@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from app.rl.policy import Policy, PolicyError, code_version
+from app.rl.policy import Policy, PolicyError
 from app.rl.sac import SAC, SACConfig
 from app.sim.env import OBSERVATION_SCALE
+from app.version import code_version
 
 LOW, HIGH = np.full(24, -0.1, np.float32), np.full(24, 0.1, np.float32)
 
