@@ -18,11 +18,16 @@ lint: $(STAMP)
 	$(BIN)/ruff check app tests benchmarks
 	$(BIN)/ruff format --check app tests benchmarks
 
-# PostgreSQL runs on this kind of machine; start it if it stopped (its tests skip, saying why, where none exists)
+# PostgreSQL runs on this kind of machine; start it if it stopped (its tests skip, saying why, where none exists).
+# Chromium comes from Debian's packages for the browser tests (never playwright's own download).
 services:
 	@pg_isready -q -h 127.0.0.1 -p 5432 2>/dev/null || \
 	  (command -v pg_ctlcluster >/dev/null 2>&1 && pg_ctlcluster --skip-systemctl-redirect $$(ls /etc/postgresql) main start) || \
 	  echo "PostgreSQL is not available on 127.0.0.1:5432: its tests will be skipped"
+	@test -x /usr/bin/chromium || (command -v apt-get >/dev/null 2>&1 && \
+	  (DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null 2>&1 || \
+	   (apt-get update -q >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null 2>&1))) || \
+	  echo "Chromium (Debian package chromium) could not be installed: the browser tests will be skipped"
 
 test: lint services
 	$(BIN)/pytest -q
