@@ -17,6 +17,7 @@ import app as app_package
 from app.api import accounts, errors, jobs, plans, results, schemas, subjects
 from app.api.deps import ActorCache
 from app.api.middleware import DEFAULT_MAX_BODY_BYTES, BodyLimit, SecurityHeaders
+from app.api.pages import router as pages_router  # the browser UI at /
 from app.store import migrate
 from app.store.db import get_engine, read_session, session_scope
 from app.store.subjects import ensure_reference_subject
@@ -84,6 +85,7 @@ def create_app(
     for module in (accounts, subjects, plans, jobs, results):
         v1.include_router(module.router)
     api.include_router(v1)
+    api.include_router(pages_router)
     api.add_middleware(BodyLimit, max_bytes=max_body_bytes)
     api.add_middleware(SecurityHeaders)
     return api

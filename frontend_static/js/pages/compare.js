@@ -1,0 +1,166 @@
+// Compare: the baseline and any number of plans side by side — the five metrics with their raw quantities,
+// deltas and % change, mean ± sd over seeds (differences smaller than the seed spread marked as such), a radar
+// chart, per-target errors, excitation heatmaps over the movement sequence (Fig. 6 of Abdi et al. 2020), downloads.
+import { api, apiUrl } from "../api.js";
+import { excitationHeatmap, groupedBarChart, radarChart } from "../charts.js";
+import { FIVE, allRows, meanSd, unitText } from "../metrics.js";
+import { busy, clear, h, link, message, num, section, setTitle, signed } from "../ui.js";
+import { viewerFrame } from "./subjects.js";
+
+function statCell(stats, unit, attrs) {
+  const text = stats.mean === null ? "–" : stats.sd === null ? num(stats.mean) : `${num(stats.mean)} ± ${num(stats.sd)}`;
+  return h("td", { class: "num", ...attrs, "data-value": stats.mean ?? "", "data-sd": stats.sd ?? "" },
+    h("span", { class: "value" }, text), stats.n ? h("span", { class: "n muted" }, ` (n=${stats.n})`) : null);
+}
+
+function spreadVerdict(exceeds, row) {
+  if (exceeds === true) return h("span", { class: "spread exceeds" }, "exceeds seed spread");
+  if (exceeds === false) return h("span", { class: "spread within" }, "within seed spread");
+  if (row.delta === null) return h("span", { class: "spread none" }, "no results");
+  return h("span", { class: "spread unknown" }, "spread unknown (needs ≥ 2 seeds on both sides)");
+}
+
+function comparisonTable(table) {
+  const byKey = new Map(table.metrics.map((m) => [m.metric, m]));
+  const plans = table.plans;
+  const head1 = h("tr", {}, h("th", { scope: "col", rowspan: 2 }, "metric"), h("th", { scope: "col", rowspan: 2 }, "unit"),
+    h("th", { scope: "col", rowspan: 2 }, table.baseline ? `baseline: ${table.baseline.name} v${table.baseline.version}` : "baseline"),
+    plans.map((p) => h("th", { scope: "colgroup", colspan: 4 }, `${p.name} v${p.version}`)));
+  const head2 = h("tr", {}, plans.map(() => ["mean ± sd", "delta", "% change", "vs. seed spread"].map((c) => h("th", { scope: "col" }, c))));
+  const body = allRows().filter((r) => byKey.has(r.key)).map((r) => {
+    const m = byKey.get(r.key);
+    return h("tr", { class: r.primary ? "primary" : "raw", "data-metric": r.key },
+      h("th", { scope: "row" }, r.primary ? r.label : h("span", { class: "raw-label" }, r.label)),
+      h("td", { class: "unit" }, unitText(m.unit)),
+      statCell(m.baseline, m.unit, { "data-role": "baseline" }),
+      m.plans.map((row) => {
+        const within = row.exceeds_seed_spread === false;
+        const cls = within ? "within-spread" : "";
+        return [
+          statCell(row, m.unit, { "data-role": "mean", "data-plan": row.plan_id, class: `num ${cls}` }),
+          h("td", { class: `num ${cls}`, "data-role": "delta", "data-plan": row.plan_id, "data-value": row.delta ?? "" },
+            within ? "≈ " : "", signed(row.delta)),
+          h("td", { class: `num ${cls}`, "data-role": "percent", "data-plan": row.plan_id, "data-value": row.percent_change ?? "" },
+            row.percent_change === null ? "–" : `${signed(row.percent_change)} %`),
+          h("td", { "data-role": "spread", "data-plan": row.plan_id }, spreadVerdict(row.exceeds_seed_spread, row)),
+        ];
+      }));
+  });
+  return h("div", { class: "table-scroll" }, h("table", { class: "compare", id: "comparison-table" },
+    h("caption", {}, "Mean ± sample sd over seeds (n = seeds); delta and % change of each plan against the baseline. ",
+      h("span", { class: "muted" }, table.rule)),
+    h("thead", {}, head1, head2), h("tbody", {}, body)));
+}
+
+function radar(table) {
+  const byKey = new Map(table.metrics.map((m) => [m.metric, m]));
+  const axes = FIVE.map((m) => ({ label: m.label.replace(/ \(.*\)/, ""), key: m.key }));
+  const ratio = (a, b) => (a === null || b === null || b === 0 ? NaN : a / b);
+  const series = [{ label: "baseline", values: axes.map(() => 1) }];
+  table.plans.forEach((p, k) => series.push({
+    label: `${p.name} v${p.version}`,
+    values: axes.map((a) => ratio(byKey.get(a.key).plans[k].mean, byKey.get(a.key).baseline.mean)),
+  }));
+  return radarChart(axes, series);
+}
+
+async function perTargetErrors(sides) {
+  const series = [];
+  let names = null;
+  for (const side of sides) {
+    const evaluations = await Promise.all(side.evaluation_ids.map((eid) => api.get(`/evaluations/${eid}`)));
+    if (!evaluations.length) continue;
+    const targets = evaluations[0].metrics.per_target || [];
+    names = names || targets.map((t) => t.name);
+    series.push({
+      label: side.label,
+      values: names.map((_, i) => meanSd(evaluations.map((e) => (e.metrics.per_target || [])[i]?.error_mm)).mean),
+    });
+  }
+  if (!names) return h("p", { class: "muted" }, "No results to chart yet.");
+  return groupedBarChart(names, series, { title: "Final distance to each protocol target (mean over seeds)", yLabel: "error (mm)" });
+}
+
+async function heatmaps(sides, box) {
+  for (const side of sides) {
+    const eid = side.evaluation_ids[0];
+    const holder = h("figure", { class: "heatmap", "data-evaluation": eid ?? "" }, h("figcaption", {}, side.label));
+    box.append(holder);
+    if (!eid) {
+      holder.append(message("No results yet.", "info"));
+      continue;
+    }
+    try {
+      const t = await api.get(`/evaluations/${eid}/trajectories`);
+      holder.append(excitationHeatmap(t.agility, {
+        title: `${side.label}: excitations over the movement sequence (seed ${side.seeds[0]}; 0–1)`,
+      }));
+    } catch (err) {
+      holder.append(message(err.message));
+    }
+  }
+}
+
+async function chooser(subjectId, planIds, baselineId) {
+  const plans = (await api.get(`/plans?subject_id=${subjectId}&limit=200`)).items;
+  const boxes = plans.map((p) => h("label", { class: "check" },
+    h("input", { type: "checkbox", value: p.id, checked: planIds.includes(p.id), name: "plan" }), ` ${p.name} v${p.version}`));
+  const baseline = h("select", { id: "baseline-select" },
+    h("option", { value: "" }, "the unedited plan with results (default)"),
+    plans.map((p) => h("option", { value: p.id, selected: p.id === baselineId }, `${p.name} v${p.version}`)));
+  const go = h("button", { type: "submit" }, "Compare");
+  const form = h("form", { class: "chooser" },
+    h("fieldset", {}, h("legend", {}, "Plans"), boxes),
+    h("div", { class: "toolbar" }, h("label", { for: "baseline-select" }, "Baseline"), baseline, go));
+  form.addEventListener("submit", (e) => {
+    e.preventDefault();
+    const ids = boxes.map((b) => b.querySelector("input")).filter((i) => i.checked).map((i) => i.value);
+    location.hash = `#/compare?plans=${ids.join(",")}${baseline.value ? `&baseline=${baseline.value}` : ""}`;
+  });
+  return form;
+}
+
+export async function comparePage(view, { params }) {
+  setTitle("Compare");
+  const planIds = (params.get("plans") || "").split(",").filter(Boolean).map(Number);
+  const baselineId = params.get("baseline") ? Number(params.get("baseline")) : null;
+  if (!planIds.length) {
+    clear(view, h("h1", {}, "Compare"),
+      message("Choose plans to compare: open a subject, tick its plans and press “Compare selected”.", "info"),
+      link("#/subjects", "Subjects"));
+    return;
+  }
+  const query = `plans=${planIds.join(",")}${baselineId ? `&baseline=${baselineId}` : ""}`;
+  const table = await api.get(`/comparisons?${query}`);
+  const subjectId = (await api.get(`/plans/${planIds[0]}`)).subject_id;
+  const sides = [
+    ...(table.baseline ? [{ ...table.baseline, label: `baseline: ${table.baseline.name} v${table.baseline.version}` }] : []),
+    ...table.plans.map((p) => ({ ...p, label: `${p.name} v${p.version}` })),
+  ];
+  const evaluationIds = sides.map((s) => s.evaluation_ids[0]).filter(Boolean);
+  const targetsBox = h("div", { id: "per-target-chart" }, message("Loading per-target errors…", "info"));
+  const heatBox = h("div", { id: "heatmaps", class: "heatmaps" });
+  const chooserBox = h("div");
+  const notes = [];
+  if (!table.baseline) notes.push(message("No baseline: no unedited plan of this subject has results yet. Train one, or choose a baseline below.", "info"));
+  for (const p of table.plans) if (!p.evaluation_ids.length) notes.push(message(`${p.name} v${p.version} has no results yet.`, "info"));
+
+  clear(view,
+    h("h1", {}, "Compare"),
+    notes,
+    section("Metrics", comparisonTable(table),
+      h("div", { class: "toolbar" },
+        h("a", { class: "button", id: "download-csv", href: apiUrl(`/comparisons?${query}&format=csv`), download: "comparison.csv" }, "Download CSV"),
+        h("a", { class: "button", id: "download-json", href: apiUrl(`/comparisons?${query}&format=json`), download: "comparison.json" }, "Download JSON"))),
+    h("div", { class: "grid-2" },
+      section("Radar", h("p", { class: "muted small" }, "Each of the five metrics divided by the baseline's (higher is better for all five)."), radar(table)),
+      section("Choose plans", chooserBox)),
+    section("Per-target error", targetsBox),
+    section("Muscle excitations", h("p", { class: "muted small" },
+      "One row per muscle, time across, over the movement sequence of the agility test (as in Fig. 6 of Abdi et al. 2020)."), heatBox),
+    evaluationIds.length ? section("3D playback", viewerFrame(`/viewer/?evaluations=${evaluationIds.join(",")}`, "3D playback of the compared evaluations")) : null);
+
+  busy(null, null, async () => clear(chooserBox, await chooser(subjectId, planIds, baselineId))).catch((err) => clear(chooserBox, message(err.message)));
+  perTargetErrors(sides).then((el) => clear(targetsBox, el), (err) => clear(targetsBox, message(err.message)));
+  heatmaps(sides, heatBox);
+}

@@ -1,0 +1,151 @@
+// Subjects: the list with search, and one subject's page (envelope figures, baseline metrics, plans, 3D view).
+import { api } from "../api.js";
+import { envelopeFigure } from "../charts.js";
+import { evaluationsTable } from "../metrics.js";
+import { busy, clear, h, link, message, section, setTitle, when } from "../ui.js";
+import { watchJob } from "./jobs.js";
+
+export async function subjectsPage(view) {
+  setTitle("Subjects");
+  const data = await api.get("/subjects?limit=200");
+  const search = h("input", { id: "subject-search", type: "search", placeholder: "code or notes", autocomplete: "off" });
+  const body = h("tbody");
+  const count = h("p", { class: "muted", "aria-live": "polite" });
+  const draw = () => {
+    const q = search.value.trim().toLowerCase();
+    const rows = data.items.filter((s) => !q || s.code.toLowerCase().includes(q) || (s.notes || "").toLowerCase().includes(q));
+    clear(body, rows.map((s) => h("tr", {},
+      h("td", {}, link(`#/subjects/${s.id}`, s.code)),
+      h("td", {}, s.shared ? "shared" : "your team"),
+      h("td", {}, s.source),
+      h("td", {}, s.notes || ""),
+      h("td", {}, when(s.created_at)))));
+    count.textContent = `${rows.length} of ${data.total} subject${data.total === 1 ? "" : "s"}`;
+  };
+  search.addEventListener("input", draw);
+  clear(view,
+    h("h1", {}, "Subjects"),
+    h("div", { class: "toolbar" }, h("label", { for: "subject-search" }, "Search subjects"), search),
+    count,
+    h("table", { class: "list", id: "subjects-table" },
+      h("thead", {}, h("tr", {}, ["code", "access", "source", "notes", "added"].map((c) => h("th", { scope: "col" }, c)))),
+      body));
+  draw();
+}
+
+/** The newest unedited plan of the subject that has results, with its evaluations; null if none. */
+export async function findBaseline(subjectId, plans) {
+  for (const plan of plans.filter((p) => p.edits.length === 0).sort((a, b) => b.id - a.id)) {
+    const results = await api.get(`/plans/${plan.id}/results`);
+    if (results.evaluations.length) return { plan, evaluations: latestPerSeed(results.evaluations) };
+  }
+  return null;
+}
+
+export function latestPerSeed(evaluations) {
+  const bySeed = new Map();
+  for (const e of [...evaluations].sort((a, b) => a.id - b.id)) bySeed.set(e.seed, e);
+  return [...bySeed.values()].sort((a, b) => a.seed - b.seed);
+}
+
+export function viewerFrame(src, title) {
+  return h("div", { class: "viewer" },
+    h("iframe", { src, title, loading: "lazy", class: "viewer-frame" }),
+    h("p", { class: "muted small" }, "3D view: ", link(src, "open it on its own page", { target: "_blank", rel: "noopener" })));
+}
+
+export async function subjectPage(view, { args: [id] }) {
+  const subject = await api.get(`/subjects/${id}`);
+  setTitle(`Subject ${subject.code}`);
+  const plansPage = await api.get(`/plans?subject_id=${id}&limit=200`);
+  const plans = plansPage.items;
+
+  const envelopeBox = h("div", { id: "subject-envelope" });
+  const baselineBox = h("div", { id: "baseline-metrics" });
+  const compareBox = h("div");
+  const selected = new Set();
+  const compareButton = h("button", { type: "button", id: "compare-selected", disabled: true }, "Compare selected");
+  compareButton.addEventListener("click", () => {
+    location.hash = `#/compare?plans=${[...selected].join(",")}`;
+  });
+  const planRows = plans.map((p) => {
+    const box = h("input", { type: "checkbox", id: `pick-${p.id}`, "aria-label": `compare ${p.name}` });
+    box.addEventListener("change", () => {
+      if (box.checked) selected.add(p.id);
+      else selected.delete(p.id);
+      compareButton.disabled = selected.size === 0;
+    });
+    return h("tr", {},
+      h("td", {}, box),
+      h("td", {}, link(`#/plans/${p.id}`, p.name)),
+      h("td", { class: "num" }, `v${p.version}`),
+      h("td", {}, p.descriptions.length ? p.descriptions.join("; ") : h("em", {}, "no edits (the unedited jaw)")),
+      h("td", {}, when(p.updated_at)));
+  });
+
+  clear(view,
+    h("p", { class: "crumbs" }, link("#/subjects", "Subjects"), " / ", subject.code),
+    h("h1", {}, `Subject ${subject.code}`),
+    h("p", { class: "muted" }, `${subject.shared ? "shared" : "your team's"} · source ${subject.source} · model ${subject.model_hash.slice(0, 12)}`,
+      subject.notes ? ` · ${subject.notes}` : ""),
+    section("Envelope of motion", h("p", { class: "muted small" },
+      "Mid-incisal point relative to ICP, mm; +x subject's left, +y posterior, +z superior."), envelopeBox),
+    h("div", { class: "grid-2" },
+      section("Baseline metrics", baselineBox),
+      section("Plans",
+      plans.length
+        ? h("table", { class: "list", id: "plans-table" },
+          h("thead", {}, h("tr", {}, ["compare", "plan", "version", "edits", "updated"].map((c) => h("th", { scope: "col" }, c)))),
+          h("tbody", {}, planRows))
+        : h("p", { class: "muted" }, "No plans yet."),
+      h("div", { class: "toolbar" },
+        compareButton,
+        h("a", { class: "button", href: `#/plans/new?subject=${id}`, id: "new-plan" }, "New plan")),
+      compareBox)),
+    section("3D view", viewerFrame(`/viewer/?subject=${id}`, `3D view of subject ${subject.code}`)));
+
+  loadEnvelope(envelopeBox, `/subjects/${id}/envelope`, "the unedited jaw");
+  try {
+    const baseline = await findBaseline(id, plans);
+    if (baseline) {
+      clear(baselineBox,
+        h("p", {}, "From ", link(`#/plans/${baseline.plan.id}`, baseline.plan.name), ", the newest unedited plan with results."),
+        evaluationsTable(baseline.evaluations));
+    } else {
+      const make = h("button", { type: "button", id: "create-baseline" }, "Create an unedited plan");
+      const box = h("div");
+      make.addEventListener("click", () => busy(make, box, async () => {
+        const plan = await api.post("/plans", { subject_id: id, name: "baseline (unedited)", edits: [] });
+        location.hash = `#/plans/${plan.id}`;
+      }));
+      clear(baselineBox, message("No baseline results yet: train a plan without edits to get them.", "info"), make, box);
+    }
+  } catch (err) {
+    clear(baselineBox, message(err.message));
+  }
+}
+
+/** Draw an envelope (or say why not, offering to compute it). `overlay`: an envelope drawn first, for contrast. */
+export async function loadEnvelope(box, path, label, overlay = null) {
+  clear(box, message("Loading the envelope…", "info"));
+  try {
+    const envelope = await api.get(path);
+    const layers = overlay ? [overlay, { label, envelope }] : [{ label, envelope }];
+    clear(box, envelopeFigure(layers));
+    return envelope;
+  } catch (err) {
+    if (err.status !== 404) {
+      clear(box, message(err.message));
+      return null;
+    }
+    const compute = h("button", { type: "button", class: "compute-envelope" }, "Compute the envelope (a few minutes)");
+    const status = h("div");
+    compute.addEventListener("click", () => busy(compute, status, async () => {
+      const reply = await api.post(path, undefined);
+      if (!reply.job) return loadEnvelope(box, path, label, overlay);
+      watchJob(reply.job, status, { onEnd: (state) => state === "succeeded" && loadEnvelope(box, path, label, overlay) });
+    }));
+    clear(box, message(err.message, "info"), compute, status);
+    return null;
+  }
+}
