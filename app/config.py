@@ -58,3 +58,12 @@ def stale_after_s() -> float:
 def poll_s() -> float:
     """How long an idle worker waits before looking for queued jobs again."""
     return _float_env("POSSELT_POLL_S", 1.0)
+
+
+# -- the 3D viewer (app/viewer) -------------------------------------------------------------------------------
+
+
+def viewer_port() -> int:
+    """POSSELT_VIEWER_PORT: where the viser server listens on 127.0.0.1 (default 0: any free port). Browsers
+    never reach it directly: the API proxies it under /viewer/."""
+    return int(os.environ.get("POSSELT_VIEWER_PORT", "0") or 0)

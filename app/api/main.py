@@ -14,7 +14,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy import text
 
 import app as app_package
-from app.api import accounts, errors, jobs, plans, results, schemas, subjects
+from app.api import accounts, errors, jobs, plans, results, schemas, subjects, viewer
 from app.api.deps import ActorCache
 from app.api.middleware import DEFAULT_MAX_BODY_BYTES, BodyLimit, SecurityHeaders
 from app.api.pages import router as pages_router  # the browser UI at /
@@ -41,6 +41,7 @@ def create_app(
         with session_scope(engine) as session:
             ensure_reference_subject(session)
         yield
+        viewer.shutdown(_app)  # the viser server, if a /viewer/ request started one
 
     api = FastAPI(
         title="Posselt",
@@ -85,6 +86,7 @@ def create_app(
     for module in (accounts, subjects, plans, jobs, results):
         v1.include_router(module.router)
     api.include_router(v1)
+    api.include_router(viewer.router)  # /viewer/: the 3D viewer (before the pages' routes)
     api.include_router(pages_router)
     api.add_middleware(BodyLimit, max_bytes=max_body_bytes)
     api.add_middleware(SecurityHeaders)

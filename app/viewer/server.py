@@ -1,0 +1,388 @@
+"""The viser server and each connected client's own scene: meshes, muscles, hulls, legend, playback.
+
+One `ViewerServer` per API process, bound to 127.0.0.1. Nothing is added to viser's shared (server-wide)
+scene: every node and GUI element lives on `client.scene` / `client.gui`, so one surgeon's view, camera and
+playback never change another's. A client is only ever shown the `SceneData` the API registered for its
+connection (`register` → a one-use key in the upstream WebSocket's query); a connection without one — e.g.
+a local process dialling viser's port directly — is shown nothing and closed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import secrets
+import threading
+import time
+from urllib.parse import parse_qs, urlsplit
+
+import numpy as np
+import viser
+
+from app.viewer.scene import MeshData, MuscleLines, Playback, SceneData
+
+log = logging.getLogger("posselt.viewer")
+
+FRAME_S = 1 / 30  # playback frame period: 30 frames/s
+PENDING_TTL_S = 60.0  # a registered scene not claimed by a connection within this is dropped
+SIDE_BY_SIDE_OFFSET_MM = 170.0  # between two jaws shown side by side (a skull is ~140 mm wide)
+BONE_OPACITY = 0.55  # see-through bones by default: the muscles run behind the ramus and zygoma
+BONE_COLORS = {"skull": (226, 218, 200), "jaw": (240, 232, 214), "hyoid": (226, 218, 200)}
+#: excitation colour map 0 → 1 (dark blue → teal → yellow → red), linear between the stops
+EXCITATION_STOPS = np.array([[40, 40, 120], [30, 150, 160], [250, 220, 60], [220, 40, 30]], float)
+
+
+def excitation_rgb(e: np.ndarray) -> np.ndarray:
+    """(n,) excitations in [0, 1] → (n, 3) uint8 colours."""
+    x = np.clip(np.asarray(e, float), 0.0, 1.0) * (len(EXCITATION_STOPS) - 1)
+    i = np.minimum(x.astype(int), len(EXCITATION_STOPS) - 2)
+    f = (x - i)[:, None]
+    return (EXCITATION_STOPS[i] * (1 - f) + EXCITATION_STOPS[i + 1] * f).astype(np.uint8)
+
+
+def _gradient_css() -> str:
+    stops = ", ".join(f"rgb({r:.0f},{g:.0f},{b:.0f})" for r, g, b in EXCITATION_STOPS)
+    return f"linear-gradient(to right, {stops})"
+
+
+def _rotate(wxyz: np.ndarray, points: np.ndarray) -> np.ndarray:
+    w, x, y, z = wxyz
+    r = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    return points @ r.T
+
+
+def muscle_segments(muscles: MuscleLines, jaw_position_mm=None, jaw_wxyz=None) -> np.ndarray:
+    """(24, 2, 3) line segments, fixed end → jaw end, the jaw ends moved by the jaw pose when given."""
+    jaw = muscles.jaw_mm
+    if jaw_wxyz is not None:
+        jaw = _rotate(jaw_wxyz, jaw) + jaw_position_mm
+    return np.stack([muscles.fixed_mm, jaw], axis=1).astype(np.float32)
+
+
+def muscle_colors(muscles: MuscleLines, excitations: np.ndarray) -> np.ndarray:
+    rgb = excitation_rgb(excitations)
+    rgb[np.array(muscles.removed, bool)] = (110, 110, 110)
+    return np.repeat(rgb[:, None, :], 2, axis=1)
+
+
+def excitation_bars_html(names, excitations: np.ndarray, forces_n: np.ndarray | None = None) -> str:
+    """The current excitation of every muscle as horizontal bars (one HTML block: one message per frame)."""
+    rows = []
+    for k, (name, e) in enumerate(zip(names, excitations, strict=True)):
+        r, g, b = excitation_rgb(np.array([e]))[0]
+        force = f" {forces_n[k]:.0f} N" if forces_n is not None else ""
+        rows.append(
+            f'<div style="display:flex;align-items:center;gap:4px;font:11px monospace;height:13px">'
+            f'<span style="width:30px">{name}</span>'
+            f'<span style="flex:1;background:#eee;height:9px"><span style="display:block;height:9px;'
+            f'width:{100 * float(e):.1f}%;background:rgb({r},{g},{b})"></span></span>'
+            f'<span style="width:62px;text-align:right">{float(e):.2f}{force}</span></div>'
+        )
+    return "".join(rows)
+
+
+class ClientView:
+    """One browser tab's scene and playback state; all of it on this client's own handles."""
+
+    def __init__(self, client: viser.ClientHandle, scene: SceneData):
+        self.client = client
+        self.scene = scene
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.playing = False
+        self.speed = 1.0
+        self.time_s = 0.0
+        self.frames_sent = 0
+        self._thread: threading.Thread | None = None
+        self._build()
+
+    # -- building ------------------------------------------------------------------------------------------
+    def _build(self) -> None:
+        client, scene = self.client, self.scene
+        client.scene.set_up_direction("+z")
+        client.camera.near, client.camera.far = 1.0, 5000.0
+        centre = np.mean([m.vertices_mm.mean(axis=0) for m in scene.meshes.values()], axis=0) if scene.meshes else 0
+        # in front of the face (−y is anterior), a little to the left and above; look_at after position (viser
+        # moves look_at along with a new position)
+        client.camera.position = tuple(np.asarray(centre, float) + np.array([105.0, -235.0, 70.0]))
+        client.camera.look_at = tuple(np.asarray(centre, float) + 0.0)
+        client.scene.add_light_ambient("/light/ambient", intensity=0.6)
+        client.scene.add_light_directional("/light/key", intensity=1.6, wxyz=(0.92, -0.38, 0.0, 0.0))
+
+        gui = client.gui
+        gui.add_markdown(f"**{scene.title}**")
+        for note in scene.notes:
+            gui.add_markdown(f"⚠ {note}")
+        gui.add_html(
+            '<div style="font:12px sans-serif">muscle excitation<div style="height:10px;margin:2px 0;'
+            f'background:{_gradient_css()}"></div><div style="display:flex;justify-content:space-between">'
+            "<span>0</span><span>0.5</span><span>1</span></div></div>"
+        )
+        self.bones: list = []
+        opacity = gui.add_slider("bone opacity", min=0.1, max=1.0, step=0.05, initial_value=BONE_OPACITY)
+        if scene.playbacks:
+            self._build_playback()
+        else:
+            self._add_subject("/subject", scene.meshes, scene.muscles)
+            self._build_hulls()
+        opacity.on_update(lambda _e: [setattr(bone, "opacity", float(opacity.value)) for bone in self.bones])
+
+    def _add_subject(self, root: str, meshes: dict[str, MeshData], muscles: MuscleLines, jaw_color=None) -> dict:
+        """Bones under `root` (the jaw under `root/jaw`, which a pose moves) and the muscle lines."""
+        s = self.client.scene
+        nodes = {"root": s.add_frame(root, show_axes=False), "jaw": s.add_frame(f"{root}/jaw", show_axes=False)}
+        nodes["fixed"] = []
+        for body, mesh in meshes.items():
+            if body == "jaw":
+                color = jaw_color or BONE_COLORS["jaw"]
+                handle = s.add_mesh_simple(f"{root}/jaw/mesh", mesh.vertices_mm, mesh.faces, color=color)
+            else:
+                color = BONE_COLORS.get(body, (220, 220, 220))
+                handle = s.add_mesh_simple(f"{root}/{body}", mesh.vertices_mm, mesh.faces, color=color)
+                nodes["fixed"].append(handle)
+            handle.opacity = BONE_OPACITY
+            self.bones.append(handle)
+        nodes["muscles"] = s.add_line_segments(
+            f"{root}/muscles",
+            muscle_segments(muscles),
+            muscle_colors(muscles, np.zeros(len(muscles.names))),
+            thickness=2.5,
+            thickness_units="screen",
+        )
+        return nodes
+
+    def _build_hulls(self) -> None:
+        gui = self.client.gui
+        folder = gui.add_folder("envelopes of motion")
+        with folder:
+            for i, hull in enumerate(self.scene.hulls):
+                r, g, b = hull.color
+                swatch = f'<span style="display:inline-block;width:12px;height:12px;background:rgb({r},{g},{b})">'
+                if hull.vertices_mm is None:
+                    gui.add_html(f"<div style='font:12px sans-serif'>{swatch}</span> {hull.label}: not computed</div>")
+                    continue
+                node = self.client.scene.add_mesh_simple(
+                    f"/hulls/{i}", hull.vertices_mm, hull.faces, color=hull.color, opacity=0.35, side="double"
+                )
+                gui.add_html(
+                    f"<div style='font:12px sans-serif'>{swatch}</span> {hull.label} · {hull.volume_mm3:.0f} mm³</div>"
+                )
+                toggle = gui.add_checkbox(f"show {hull.label[:40]}", initial_value=True)
+                toggle.on_update(lambda _e, node=node, toggle=toggle: setattr(node, "visible", toggle.value))
+
+    def _build_playback(self) -> None:
+        scene, gui = self.scene, self.client.gui
+        self.run_name = next(iter(scene.playbacks))
+        self.series: list[dict] = []
+        n_series = len(scene.playbacks[self.run_name])
+        for i in range(n_series):
+            root = f"/eval{i}"
+            first = scene.playbacks[self.run_name][i]
+            nodes = self._add_subject(root, scene.meshes, first.muscles, jaw_color=self._tint(first.color))
+            trace = self.client.scene.add_line_segments(
+                f"{root}/trace", self._trace(first), first.color, thickness=2.0, thickness_units="screen"
+            )
+            marker = self.client.scene.add_icosphere(f"{root}/incisor", radius=0.8, color=first.color)
+            self.series.append({**nodes, "trace": trace, "incisor": marker})
+
+        with gui.add_folder("playback"):
+            for p in scene.playbacks[self.run_name]:
+                r, g, b = p.color
+                gui.add_html(
+                    f'<div style="font:12px sans-serif"><span style="display:inline-block;width:12px;height:12px;'
+                    f'background:rgb({r},{g},{b})"></span> {p.label}</div>'
+                )
+            self.run_dropdown = gui.add_dropdown("run", tuple(scene.playbacks), initial_value=self.run_name)
+            self.play_button = gui.add_button("play", icon=viser.Icon.PLAYER_PLAY)
+            self.speed_slider = gui.add_slider("speed ×", min=0.1, max=4.0, step=0.1, initial_value=1.0)
+            self.time_slider = gui.add_slider("time s", min=0.0, max=self._duration(), step=0.01, initial_value=0.0)
+            if n_series > 1:
+                self.layout = gui.add_dropdown("layout", ("side by side", "overlaid"), initial_value="side by side")
+                self.layout.on_update(lambda _e: self._apply_layout())
+        self.bars_folder = gui.add_folder("excitations" if n_series == 1 else "excitations (first evaluation)")
+        with self.bars_folder:
+            self.bars = gui.add_html("")
+        self.play_button.on_click(lambda _e: self.toggle())
+        self.speed_slider.on_update(lambda _e: setattr(self, "speed", float(self.speed_slider.value)))
+        self.time_slider.on_update(self._on_scrub)
+        self.run_dropdown.on_update(lambda _e: self._switch_run(self.run_dropdown.value))
+        self._apply_layout()
+        self.show(0.0)
+
+    @staticmethod
+    def _tint(rgb) -> tuple[int, int, int]:
+        return tuple(int(0.55 * c + 0.45 * 240) for c in rgb)  # the bone colour, tinted with the series'
+
+    @staticmethod
+    def _trace(p: Playback) -> np.ndarray:
+        pts = p.incisor_mm.astype(np.float32)
+        if len(pts) < 2:
+            pts = np.vstack([pts, pts]) if len(pts) else np.zeros((2, 3), np.float32)
+        return np.stack([pts[:-1], pts[1:]], axis=1)
+
+    def _duration(self) -> float:
+        return max(p.duration_s for p in self.scene.playbacks[self.run_name])
+
+    def _apply_layout(self) -> None:
+        side_by_side = len(self.series) > 1 and self.layout.value == "side by side"
+        for i, s in enumerate(self.series):
+            s["root"].position = (SIDE_BY_SIDE_OFFSET_MM * i if side_by_side else 0.0, 0.0, 0.0)
+            if i > 0:  # overlaid: one skull and hyoid are enough; the jaws keep their tints
+                for node in s["fixed"]:
+                    node.visible = side_by_side
+
+    # -- playback ------------------------------------------------------------------------------------------
+    def show(self, time_s: float) -> None:
+        """Put every series at `time_s` (its own last step once it ends): jaw pose, muscles, incisor, bars."""
+        playbacks = self.scene.playbacks[self.run_name]
+        with self.client.atomic():
+            for s, p in zip(self.series, playbacks, strict=True):
+                k = min(int(time_s / p.step_s), p.n_steps - 1)
+                s["jaw"].position = p.jaw_position_mm[k]
+                s["jaw"].wxyz = p.jaw_wxyz[k]
+                s["muscles"].points = muscle_segments(p.muscles, p.jaw_position_mm[k], p.jaw_wxyz[k])
+                s["muscles"].colors = muscle_colors(p.muscles, p.excitations[k])
+                s["incisor"].position = p.incisor_mm[k]
+            first = playbacks[0]
+            k = min(int(time_s / first.step_s), first.n_steps - 1)
+            self.bars.content = excitation_bars_html(first.muscles.names, first.excitations[k], first.forces_n[k])
+        self.frames_sent += 1
+
+    def toggle(self) -> None:
+        with self._lock:
+            self.playing = not self.playing
+            if self.playing and self.time_s >= self._duration() - 1e-9:
+                self.time_s = 0.0
+            self.play_button.label = "pause" if self.playing else "play"
+            self.play_button.icon = viser.Icon.PLAYER_PAUSE if self.playing else viser.Icon.PLAYER_PLAY
+            if self.playing and (self._thread is None or not self._thread.is_alive()):
+                self._thread = threading.Thread(target=self._loop, name="viewer-playback", daemon=True)
+                self._thread.start()
+
+    def _on_scrub(self, event) -> None:
+        if event.client is None:  # our own update of the slider while playing
+            return
+        self.time_s = float(self.time_slider.value)
+        self.show(self.time_s)
+
+    def _switch_run(self, run_name: str) -> None:
+        if run_name not in self.scene.playbacks or run_name == self.run_name:
+            return
+        self.run_name = run_name
+        self.time_s = 0.0
+        for s, p in zip(self.series, self.scene.playbacks[run_name], strict=True):
+            s["trace"].points = self._trace(p)
+        self.time_slider.max = self._duration()
+        self.time_slider.value = 0.0
+        self.show(0.0)
+
+    def _loop(self) -> None:
+        next_frame = time.perf_counter()
+        last = next_frame
+        while self.playing and not self._stop.is_set():
+            now = time.perf_counter()
+            self.time_s = min(self.time_s + (now - last) * self.speed, self._duration())
+            last = now
+            try:
+                self.show(self.time_s)
+                self.time_slider.value = round(self.time_s, 2)
+            except Exception:  # the client went away mid-frame
+                log.debug("viewer: playback frame failed", exc_info=True)
+                break
+            if self.time_s >= self._duration():
+                self.toggle()
+                break
+            next_frame += FRAME_S
+            delay = next_frame - time.perf_counter()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:  # running late: drop the backlog instead of bursting
+                next_frame = time.perf_counter()
+
+    def close(self) -> None:
+        self.playing = False
+        self._stop.set()
+
+
+class ViewerServer:
+    """The one viser server of this process (127.0.0.1, `port` 0 = any free port)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0):
+        self._server = viser.ViserServer(host=host, port=port, label="Posselt", verbose=False)
+        self._pending: dict[str, tuple[SceneData, float]] = {}
+        self._views: dict[int, ClientView] = {}
+        self._lock = threading.Lock()
+        self._server.on_client_connect(self._on_connect)
+        self._server.on_client_disconnect(self._on_disconnect)
+
+    @property
+    def host(self) -> str:
+        return self._server.get_host()
+
+    @property
+    def port(self) -> int:
+        return self._server.get_port()
+
+    def register(self, scene: SceneData) -> str:
+        """A one-use key for the next upstream connection that should show `scene`."""
+        key = secrets.token_urlsafe(24)
+        now = time.monotonic()
+        with self._lock:
+            for k in [k for k, (_, t) in self._pending.items() if now - t > PENDING_TTL_S]:
+                del self._pending[k]
+            self._pending[key] = (scene, now)
+        return key
+
+    def client_count(self) -> int:
+        """Clients connected with a scene (what the tests and the health of the viewer look at)."""
+        with self._lock:
+            return len(self._views)
+
+    def views(self) -> list[ClientView]:
+        with self._lock:
+            return list(self._views.values())
+
+    def _connection_key(self, client_id: int) -> str | None:
+        # viser hands connect callbacks a ClientHandle without the HTTP request; the raw connection (and so
+        # the path and query the API's proxy dialled) is kept by its websocket server until the client goes.
+        connection = self._server._websock_server._live_connections.get(client_id)
+        if connection is None or connection.request is None:
+            return None
+        return (parse_qs(urlsplit(connection.request.path).query).get("k") or [None])[0]
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        key = self._connection_key(client.client_id)
+        with self._lock:
+            entry = self._pending.pop(key, None) if key else None
+        if entry is None:
+            log.warning("viewer: connection %s without a scene key: closed", client.client_id)
+            self._close_connection(client.client_id)
+            return
+        view = ClientView(client, entry[0])
+        with self._lock:
+            self._views[client.client_id] = view
+
+    def _close_connection(self, client_id: int) -> None:
+        ws = self._server._websock_server
+        connection = ws._live_connections.get(client_id)
+        if connection is not None and ws._background_event_loop is not None:
+            asyncio.run_coroutine_threadsafe(
+                connection.close(4403, "no scene for this connection"), ws._background_event_loop
+            )
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            view = self._views.pop(client.client_id, None)
+        if view is not None:
+            view.close()
+
+    def stop(self) -> None:
+        for view in self.views():
+            view.close()
+        self._server.stop()
