@@ -1,0 +1,104 @@
+"""What a signed-in viewer receives over a real WebSocket through the proxy: its own scene (bones, muscles,
+hulls), counted by the server while it is connected, independent of every other tab."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+from app.planner import plans as planner_plans
+from app.sim.envelope import _shipped_reference_path
+from app.store import results
+from app.store.db import session_scope
+from app.store.models import Plan
+from app.viewer.scene import hull_of
+from tests.store.fixtures import BOOTSTRAP
+from tests.viewer import wire
+
+SCENE_WAIT_S = 30.0  # three meshes of up to 40 000 faces on a shared 2-core box
+
+
+def _open(live, client, query: str):
+    page = client.get(f"/viewer/?{query}")
+    assert page.status_code == 200, page.text[:300]
+    url = live.base_url.replace("http://", "ws://") + f"/viewer/ws/{wire.ticket_of(page.text)}"
+    ws = wire.connect(url, cookie=client.cookies["posselt_session"])
+    ws.send(wire.camera_message())
+    return ws
+
+
+def _wait_for_count(live, expected: int) -> int:
+    deadline = time.monotonic() + SCENE_WAIT_S
+    while live.viewer.client_count() != expected and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return live.viewer.client_count()
+
+
+def test_signed_in_client_receives_its_subject_scene_and_is_counted_while_connected(live):
+    alice = live.signed_in("alice")
+    alice.get("/viewer/?subject=1")  # viser is running
+    before = live.viewer.client_count()
+    with _open(live, alice, "subject=1") as ws:
+        messages = wire.collect(ws, SCENE_WAIT_S, until=lambda m: "/hulls/0" in wire.names(m))
+        assert _wait_for_count(live, before + 1) == before + 1
+        meshes = wire.names(messages, "MeshMessage")
+        assert {"/subject/skull", "/subject/jaw/mesh", "/subject/hyoid", "/hulls/0"} <= meshes
+        assert "/subject/muscles" in wire.names(messages, "LineSegmentsMessage")
+        html = " ".join(m["props"].get("content", "") for m in messages if m["type"] == "GuiHtmlMessage")
+        assert "muscle excitation" in html and "reference envelope · 5285 mm³" in html
+    assert _wait_for_count(live, before) == before
+
+
+def test_plans_view_overlays_each_computed_plan_hull_in_its_own_colour_and_says_which_are_missing(live):
+    alice = live.signed_in("alice")
+    with live.api_client("alice") as api:
+        computed = api.post("/api/v1/plans", json={"subject_id": 1, "name": "smaller", "edits": [
+            {"type": "scale_strength", "muscle": "rad", "factor": 0.5}]}).json()  # fmt: skip
+        missing = api.post("/api/v1/plans", json={"subject_id": 1, "name": "not yet", "edits": [
+            {"type": "scale_strength", "muscle": "lad", "factor": 0.5}]}).json()  # fmt: skip
+    # the computed plan's envelope: the reference's shrunk towards ICP, stored as an envelope job would
+    shipped = json.loads(_shipped_reference_path().read_text())
+    icp = np.array(shipped["icp_mm"])
+    with session_scope(live.engine) as session:
+        _, edited, _ = planner_plans.edited_model(session, BOOTSTRAP, session.get(Plan, computed["id"]))
+        endpoints = {k: (icp + 0.8 * (np.array(v) - icp)).tolist() for k, v in shipped["endpoints_mm"].items()}
+        boundary = (icp + 0.8 * (np.array(shipped["boundary_mm"]) - icp)).tolist()
+        shrunk = {**shipped, "model_hash": edited.model_hash(), "endpoints_mm": endpoints, "boundary_mm": boundary}
+        results.store_envelope(session, BOOTSTRAP, shrunk)
+
+    with _open(live, alice, f"subject=1&plans={computed['id']},{missing['id']}") as ws:
+        messages = wire.collect(ws, SCENE_WAIT_S, until=lambda m: "/hulls/1" in wire.names(m))
+    hulls = {m["name"]: m for m in messages if m["type"] == "MeshMessage" and m["name"].startswith("/hulls/")}
+    assert set(hulls) == {"/hulls/0", "/hulls/1"}  # the missing plan's hull is not drawn
+    assert hulls["/hulls/0"]["props"]["color"] != hulls["/hulls/1"]["props"]["color"]
+    assert all(0 < h["props"]["opacity"] < 1 for h in hulls.values())
+    text = " ".join(
+        m["props"].get("content", "") for m in messages if m["type"] in ("GuiHtmlMessage", "GuiMarkdownMessage")
+    )
+    expected_volume = hull_of(shrunk, "", (0, 0, 0)).volume_mm3  # 0.8³ of the reference's
+    assert abs(expected_volume / 5285.15 - 0.512) < 0.001
+    assert f"plan {computed['id']}: smaller · {expected_volume:.0f} mm³" in text
+    assert f"plan {missing['id']}: not yet: not computed" in text
+    toggles = [m["props"]["label"] for m in messages if m["type"] == "GuiCheckboxMessage"]
+    assert len(toggles) == 2  # one show/hide per drawn hull
+
+
+def test_two_tabs_get_independent_scenes_and_playing_one_never_moves_the_other(live):
+    alice = live.signed_in("alice")
+    evaluation_id = live.evaluation_ids[0]
+    with _open(live, alice, "subject=1") as subject_ws, _open(live, alice, f"evaluations={evaluation_id}") as eval_ws:
+        subject_msgs = wire.collect(subject_ws, SCENE_WAIT_S, until=lambda m: "/hulls/0" in wire.names(m))
+        eval_msgs = wire.collect(eval_ws, SCENE_WAIT_S, until=lambda m: "/eval0/incisor" in wire.names(m))
+        assert not any(n.startswith("/eval") for n in wire.names(subject_msgs))
+        assert not any(n.startswith(("/subject", "/hulls")) for n in wire.names(eval_msgs))
+
+        wire.click(eval_ws, eval_msgs, "play")
+        played = wire.collect(eval_ws, SCENE_WAIT_S, until=lambda m: len(set(wire.positions(m, "/eval0/jaw"))) >= 5)
+        assert len(set(wire.positions(played, "/eval0/jaw"))) >= 5, "the jaw did not move during playback"
+        wire.click(eval_ws, eval_msgs, "play")  # the same button: now labelled pause, same uuid
+
+        other = wire.collect(subject_ws, 1.0)
+        assert not any(m.get("name", "").startswith("/eval") for m in other)
+        assert not wire.positions(other, "/subject/jaw")
