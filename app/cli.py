@@ -225,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="start Posselt on the embedded defaults (db upgrade + serve with one worker)")
     r.set_defaults(func=cmd_run)
 
-    from app.cli_service import register  # db, serve, worker, user, token, job
+    from app.cli_service import register  # db, serve, worker, user, token, job, subject
 
     register(sub)
     return p

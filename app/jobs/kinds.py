@@ -29,9 +29,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.store import results
+from app.store import files, results
 from app.store.audit import Actor
 from app.store.errors import InvalidInput
 from app.store.models import Job
@@ -364,7 +365,10 @@ def _train_run(ctx: JobContext) -> list[dict]:
         overrides["w_u"] = weights["w_u"]
     init_from = None
     if spec.get("warm_start", True):
-        if base.name == "reference" and BASELINE_POLICY.exists():
+        if spec.get("init_policy_path"):
+            init_from = Path(spec["init_policy_path"])
+            ctx.log(f"warm start from {spec.get('init_from_label', init_from.name)}")
+        elif base.name == "reference" and BASELINE_POLICY.exists():
             init_from = "baseline"
         else:
             ctx.log(f"no baseline brain for subject {base.name!r} yet: training from scratch")
@@ -401,7 +405,30 @@ def _train_run(ctx: JobContext) -> list[dict]:
     return out
 
 
-TRAIN = register(JobKind("train", validate_training, _train_run, _store_training, prepare=with_subject))
+def _train_prepare(session: Session, spec: dict) -> dict:
+    """with_subject, and for an imported subject the brain to warm-start from: its own baseline brain (the
+    newest of an unedited plan of it), else the shipped reference brain (transfer: same muscles, same inputs)."""
+    from app.planner.training import BASELINE_POLICY
+    from app.store.models import Plan, Policy, Subject
+
+    spec = with_subject(session, spec)
+    row = session.get(Subject, spec.get("subject_id"))
+    if not spec.get("warm_start", True) or row is None or row.source == "reference":
+        return spec
+    unedited = [p.id for p in session.scalars(select(Plan).where(Plan.subject_id == row.id)) if not p.edits]
+    policy = session.scalar(
+        select(Policy).where(Policy.plan_id.in_(unedited)).order_by(Policy.id.desc()).limit(1)
+    ) if unedited else None  # fmt: skip
+    if policy is not None:
+        return {**spec, "init_policy_path": str(files.blob_path(policy.checkpoint_sha256)),
+                "init_from_label": f"subject {row.code!r}'s baseline brain (policy {policy.id})"}  # fmt: skip
+    if BASELINE_POLICY.exists():
+        return {**spec, "init_policy_path": str(BASELINE_POLICY),
+                "init_from_label": "the reference subject's shipped baseline brain"}  # fmt: skip
+    return spec
+
+
+TRAIN = register(JobKind("train", validate_training, _train_run, _store_training, prepare=_train_prepare))
 
 
 # -- reproducing a stored evaluation from its stored policy -----------------------------------------------------

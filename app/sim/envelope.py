@@ -352,11 +352,20 @@ def _envelope_cached(model_hash: str, subject_json: str) -> Envelope:
     if shipped.exists():
         seeds = {k: np.array(v) for k, v in json.loads(shipped.read_text())["excitations"].items()}
     env = compute_envelope(subject, seed_patterns=seeds)
+    cache_envelope(env)
+    return env
+
+
+def cache_envelope(env: Envelope) -> Path:
+    """Keep an envelope in the cache under its model hash: one computed by `envelope_for`, or by a quicker
+    search where a test needs a subject's envelope in seconds. Atomic: a crash never leaves half an entry."""
+    path = _cache_path(env.model_hash)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(env.to_dict()))
-    tmp.replace(path)  # atomic: a crash never leaves a half-written cache entry
-    return env
+    tmp.replace(path)
+    _envelope_cached.cache_clear()
+    return path
 
 
 def envelope_for(subject: Subject) -> Envelope:

@@ -7,6 +7,8 @@ stored_files table, in the caller's transaction.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import hashlib
 import os
 import tempfile
@@ -40,6 +42,8 @@ def _place(tmp: Path, sha256: str) -> Path:
         return final
     final.parent.mkdir(parents=True, exist_ok=True)
     os.replace(tmp, final)
+    for created in _creating.get():
+        created.append(final)
     return final
 
 
@@ -100,3 +104,24 @@ def store_file(session: Session, path: str | Path, media_type: str) -> str:
     sha256 = put_file(path)
     register(session, sha256, media_type)
     return sha256
+
+
+@contextlib.contextmanager
+def removed_on_failure():
+    """Blobs first written inside this block are deleted again if it raises, so a failed import (whose
+    database transaction rolls back) leaves the file store exactly as it was. Blobs that existed before are
+    never touched: other rows may hold them."""
+    created: list[Path] = []
+    token = _creating.set((*_creating.get(), created))
+    try:
+        yield
+    except BaseException:
+        for path in created:
+            path.unlink(missing_ok=True)
+        raise
+    finally:
+        _creating.reset(token)
+
+
+#: The open removed_on_failure blocks of this thread or task (a context variable: concurrent requests apart).
+_creating: contextvars.ContextVar[tuple[list[Path], ...]] = contextvars.ContextVar("files_creating", default=())

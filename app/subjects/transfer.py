@@ -1,0 +1,82 @@
+"""`--from-reference`: fill a new subject's missing landmarks by carrying the reference subject's landmarks
+onto the new meshes with a similarity transform (rotation, translation, one scale) per bone.
+
+Each bone is aligned on its own: points sampled on the NEW mesh are matched to the reference mesh (iterative
+closest points, trimmed), so a new mesh that covers only part of the reference bone (a cropped skull) still
+aligns. The start is a fit of the landmarks the file does give for that bone (three or more), else the
+centroids and sizes. Landmarks of a bone without a mesh (no hyoid given) follow the mandible's transform. The
+upper incisor's edge is placed relative to the lower incisor, as the reference has it, scaled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+SAMPLES = 4000
+ITERATIONS = 40
+
+
+@dataclass(frozen=True)
+class Similarity:
+    """p' = scale · R p + t (mm)."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    scale: float
+
+    def apply(self, points) -> np.ndarray:
+        return self.scale * np.asarray(points, dtype=np.float64) @ self.rotation.T + self.translation
+
+    def inverse(self) -> Similarity:
+        rt = self.rotation.T
+        return Similarity(rt, -(rt @ self.translation) / self.scale, 1.0 / self.scale)
+
+
+def fit_similarity(source: np.ndarray, target: np.ndarray) -> Similarity:
+    """Umeyama's least-squares similarity taking `source` points onto `target` (no reflection)."""
+    source, target = np.asarray(source, dtype=np.float64), np.asarray(target, dtype=np.float64)
+    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
+    xs, xt = source - mu_s, target - mu_t
+    u, d, vt = np.linalg.svd(xt.T @ xs / len(source))
+    sign = np.ones(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+        sign[2] = -1.0
+    rotation = u @ np.diag(sign) @ vt
+    variance = (xs**2).sum() / len(source)
+    scale = float((d * sign).sum() / variance) if variance > 0 else 1.0
+    return Similarity(rotation, mu_t - scale * rotation @ mu_s, scale)
+
+
+def align(
+    new_mesh: trimesh.Trimesh, reference_mesh: trimesh.Trimesh, start: Similarity | None
+) -> tuple[Similarity, float]:
+    """The similarity taking the new mesh onto the reference one, and the median residual (mm) after ICP."""
+    points, _ = trimesh.sample.sample_surface(new_mesh, SAMPLES, seed=0)
+    if start is None:
+        ref_size = float(np.linalg.norm(np.ptp(reference_mesh.vertices, axis=0)))
+        new_size = float(np.linalg.norm(np.ptp(new_mesh.vertices, axis=0)))
+        scale = ref_size / new_size
+        start = Similarity(np.eye(3), reference_mesh.centroid - scale * new_mesh.centroid, scale)
+    tree = cKDTree(reference_mesh.vertices)
+    transform = start
+    residual = np.inf
+    for _ in range(ITERATIONS):
+        moved = transform.apply(points)
+        distance, index = tree.query(moved)
+        keep = distance <= max(3.0 * np.median(distance), 1e-9)  # trimmed: ignore parts the reference lacks
+        step = fit_similarity(moved[keep], reference_mesh.vertices[index[keep]])
+        transform = Similarity(
+            step.rotation @ transform.rotation,
+            step.scale * step.rotation @ transform.translation + step.translation,
+            step.scale * transform.scale,
+        )
+        new_residual = float(np.median(distance))
+        if abs(residual - new_residual) < 1e-4:
+            residual = new_residual
+            break
+        residual = new_residual
+    return transform, residual
