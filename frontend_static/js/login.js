@@ -6,7 +6,8 @@ const errorBox = document.getElementById("login-error");
 const button = document.getElementById("login-button");
 
 function nextPage() {
-  const next = new URLSearchParams(location.search).get("next") || "/";
+  // "/#/plans/3" redirected here arrives as "/login#/plans/3": go back there once signed in
+  const next = new URLSearchParams(location.search).get("next") || "/" + location.hash;
   return next.startsWith("/") && !next.startsWith("//") ? next : "/";
 }
 

@@ -98,11 +98,15 @@ function editRow(edit, onRemove) {
     errorBox.textContent = text;
     errorBox.hidden = false;
     row.classList.add("invalid");
-    const sub = field && field.replace(/^edits\[\d+\]\.?/, "");
-    const target = (sub && [...fields.querySelectorAll("[data-field]")].find((el) => el.dataset.field === sub || sub.startsWith(el.dataset.field)))
-      || fields.querySelector("[data-field]");
-    if (target) target.setAttribute("aria-invalid", "true");
-    return target;
+    // "edits[0].offset_mm[1]" marks that coordinate, "edits[0].offset_mm" all three, "edits[0]" the first control
+    const sub = field ? field.replace(/^edits\[\d+\]\.?/, "") : "";
+    const controls = [...fields.querySelectorAll("[data-field]")];
+    let targets = sub ? controls.filter((el) => el.dataset.field === sub) : [];
+    if (!targets.length && sub) targets = controls.filter((el) => el.dataset.field.startsWith(sub + "["));
+    if (!targets.length && sub) targets = controls.filter((el) => sub.startsWith(el.dataset.field));
+    if (!targets.length) targets = controls.slice(0, 1);
+    targets.forEach((el) => el.setAttribute("aria-invalid", "true"));
+    return targets[0];
   };
   row.clearError = () => {
     errorBox.hidden = true;
@@ -119,7 +123,7 @@ export function editsEditor(initial = []) {
   const refresh = () => { empty.hidden = list.children.length > 0; };
   const remove = (row) => { row.remove(); refresh(); };
   for (const e of initial) list.append(editRow(e, remove));
-  const typeId = nextId("new-edit-type");
+  const typeId = "new-edit-type";
   const typeSelect = h("select", { id: typeId }, Object.entries(TYPES).map(([v, text]) => h("option", { value: v }, text)));
   const add = h("button", { type: "button", id: "add-edit" }, "Add edit");
   add.addEventListener("click", () => {

@@ -1,0 +1,231 @@
+"""The surgeon's browser UI end to end: a real server with a real worker, Debian's Chromium, tiny real trainings.
+
+The story of issue 6: sign in, open the reference subject, write a plan with an edit (a bad one first, to see the
+inline message), queue a tiny retrain and watch its progress bar finish, compare with the baseline and check that
+every number on the screen is the API's, save a new version and diff it; cancel a running training; and no page,
+script or API answers without a session. Screenshots of each screen land in test-artifacts/e2e/.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import httpx
+import pytest
+from playwright.sync_api import expect
+
+from tests.e2e.conftest import signed_in_context
+
+TINY_STEPS = 300  # env steps of a warm-started retrain: the protocol runs dominate, seconds in all
+JOB_LIMIT_MS = 240_000  # generous: on a busy 2-core box a tiny job still waits for torch and the protocol
+MOVE_Y_MM = -5.0  # right superficial masseter insertion 5 mm anterior (−y), the README's mild what-if
+
+
+def _number(text: str) -> float:
+    """The figure shown in a cell ("1.23 ± 0.04 (n=2)", "+0.153", "−12.5 %") → its first number."""
+    match = re.search(r"[+\-−]?\d+(?:\.\d+)?(?:e[+\-−]?\d+)?", text.replace("≈", ""))
+    assert match, f"no number in {text!r}"
+    return float(match.group(0).replace("−", "-"))
+
+
+def _shown_equals(shown: str, value: float) -> None:
+    """The UI shows 3 significant figures: equal to the API's value within half a unit of the last shown digit."""
+    figure = _number(shown)
+    digits = re.search(r"\d+(?:\.(\d+))?", shown.replace("≈", "")).group(1) or ""
+    assert figure == pytest.approx(value, abs=0.5 * 10 ** -len(digits) + 1e-12), (shown, value)
+
+
+def _queue_unedited_baseline(server) -> int:
+    """The baseline the comparison needs: an unedited plan, trained tiny through the API (the queue runs in order,
+    so it is done before the browser's plan is)."""
+    with server.api() as api:
+        subject_id = api.get("/api/v1/subjects", params={"code": "reference"}).json()["items"][0]["id"]
+        plan = api.post("/api/v1/plans", json={"subject_id": subject_id, "name": "unedited", "edits": []}).json()
+        reply = api.post(f"/api/v1/plans/{plan['id']}/jobs", json={"seeds": [0], "total_steps": TINY_STEPS})
+        assert reply.status_code == 202, reply.text
+        return plan["id"]
+
+
+def test_pages_scripts_and_api_refuse_access_without_a_session(live_server, anon_page):
+    with httpx.Client(base_url=live_server.base_url, follow_redirects=False) as anon:
+        assert anon.get("/").status_code == 303 and anon.get("/").headers["location"] == "/login"
+        assert anon.get("/static/js/app.js").status_code == 401  # the app's code wants a session too
+        assert anon.get("/static/js/pages/plan.js").status_code == 401
+        assert anon.get("/login").status_code == 200  # the sign-in page and what it loads are public
+        assert anon.get("/static/js/login.js").status_code == 200
+        assert anon.get("/static/style.css").status_code == 200
+        assert anon.get("/static/../app/api/pages.py").status_code == 404  # nothing outside frontend_static
+        assert anon.get("/api/v1/subjects").status_code == 401
+    with httpx.Client(base_url=live_server.base_url, cookies={"posselt_session": "x" * 43}) as forged:
+        assert forged.get("/", follow_redirects=False).status_code == 303  # a made-up cookie is no session
+        assert forged.get("/api/v1/subjects").status_code == 401
+    anon_page.goto("/#/plans/1")
+    expect(anon_page).to_have_url(re.compile(r"/login#/plans/1$"))
+    expect(anon_page.locator("#login-form")).to_be_visible()
+
+
+def test_a_session_without_the_csrf_header_cannot_change_anything(browser, live_server):
+    context = signed_in_context(browser, live_server)
+    try:
+        subjects = context.request.get("/api/v1/subjects").json()
+        reply = context.request.post(
+            "/api/v1/plans", data={"subject_id": subjects["items"][0]["id"], "name": "forged", "edits": []}
+        )
+        assert reply.status == 403 and "x-csrf-token" in reply.json()["detail"]
+    finally:
+        context.close()
+
+
+def test_sign_in_shows_wrong_passwords_and_leads_to_the_page_asked_for(anon_page, live_server, artifacts):
+    page = anon_page
+    page.goto("/#/subjects")
+    expect(page).to_have_url(re.compile(r"/login#/subjects$"))
+    page.fill("#username", "alice")
+    page.fill("#password", "not her password")
+    page.keyboard.press("Enter")
+    expect(page.locator("#login-error")).to_have_text("wrong username or password")
+    artifacts.shot(page, "01-login-wrong-password")
+    page.fill("#password", live_server.users["alice"].password)
+    page.click("#login-button")
+    expect(page.locator("#whoami")).to_contain_text("alice · surgeon · Team A")
+    expect(page).to_have_url(re.compile(r"/#/subjects$"))
+    expect(page.locator("#subjects-table")).to_contain_text("reference")
+    page.click("#logout")
+    expect(page).to_have_url(re.compile(r"/login$"))
+    page.goto("/")
+    expect(page).to_have_url(re.compile(r"/login$"))  # signed out means signed out
+
+
+def test_api_errors_are_shown_as_messages(browser, live_server, page):
+    page.goto("/#/plans/999999")
+    expect(page.locator("#view [role=alert]")).to_contain_text("not found")
+    viewer = signed_in_context(browser, live_server, "vera").new_page()  # a viewer cannot write
+    try:
+        viewer.goto("/#/subjects")
+        viewer.click("#subjects-table a")
+        viewer.click("#new-plan")
+        viewer.fill("#plan-name", "not allowed")
+        viewer.click("#save-plan")
+        expect(viewer.locator("#save-messages [role=alert]")).to_contain_text("viewer")
+    finally:
+        viewer.context.close()
+
+
+def test_surgeon_plans_an_edit_retrains_and_compares_with_the_baseline(page, live_server, artifacts):
+    baseline_id = _queue_unedited_baseline(live_server)
+
+    # subjects → the reference subject, with its envelope figures
+    page.goto("/")
+    page.fill("#subject-search", "refer")
+    expect(page.locator("#subjects-table tbody tr")).to_have_count(1)
+    artifacts.shot(page, "02-subjects")
+    page.click("#subjects-table a:text('reference')")
+    expect(page.locator("#subject-envelope svg.chart")).to_have_count(3)
+    expect(page.locator("#subject-envelope")).to_contain_text("hull 5285 mm³")
+    artifacts.shot(page, "03-subject")
+
+    # a new plan with one edit: first an offset over the 30 mm limit, whose message appears at the edit
+    page.click("#new-plan")
+    page.fill("#plan-name", "rsm insertion 5 mm anterior")
+    page.select_option("#new-edit-type", "move_attachment")
+    page.click("#add-edit")
+    row = page.locator(".edit-row").first
+    row.get_by_label("Muscle").select_option("rsm")
+    row.get_by_label("End").select_option("insertion")
+    row.get_by_label("y (+ = posterior)").fill("-45")
+    page.click("#save-plan")
+    expect(row.locator(".field-error")).to_contain_text("exceeds the 30 mm limit")
+    expect(row.get_by_label("y (+ = posterior)")).to_have_attribute("aria-invalid", "true")
+    artifacts.shot(page, "04-plan-invalid-edit")
+    row.get_by_label("y (+ = posterior)").fill(str(MOVE_Y_MM))
+    page.click("#save-plan")
+    expect(page).to_have_url(re.compile(r"#/plans/\d+$"))
+    plan_id = int(page.url.rsplit("/", 1)[1])
+    with live_server.api() as api:
+        saved = api.get(f"/api/v1/plans/{plan_id}").json()
+    assert saved["edits"] == [
+        {"type": "move_attachment", "muscle": "rsm", "end": "insertion", "offset_mm": [0.0, MOVE_Y_MM, 0.0]}
+    ]
+
+    # a tiny retrain; its bar follows the job over SSE until it is full
+    page.fill("#train-seeds", "0")
+    page.select_option("#train-budget-kind", "total_steps")
+    page.fill("#train-budget", str(TINY_STEPS))
+    page.click("#queue-training")
+    job = page.locator("#plan-jobs .job").first
+    expect(job).to_have_attribute("data-state", re.compile("queued|running|succeeded"))
+    artifacts.shot(page, "05-plan-training")
+    expect(job).to_have_attribute("data-state", "succeeded", timeout=JOB_LIMIT_MS)
+    assert job.locator("progress").evaluate("el => el.value") == 100
+    expect(job.locator(".cancel-job")).to_be_hidden()
+    expect(page.locator("#plan-results table.metrics")).to_be_visible()
+    artifacts.shot(page, "06-plan-trained")
+
+    # the comparison: every figure on screen is the API's
+    page.click("#compare-plan")
+    table = page.locator("#comparison-table")
+    expect(table).to_be_visible()
+    with live_server.api() as api:
+        assert api.get(f"/api/v1/jobs?plan_id={baseline_id}").json()["items"][0]["state"] == "succeeded"
+        comparison = api.get("/api/v1/comparisons", params={"plans": str(plan_id)}).json()
+    assert comparison["baseline"]["plan_id"] == baseline_id
+    checked = 0
+    for metric in comparison["metrics"]:
+        tr = table.locator(f"tr[data-metric='{metric['metric']}']")
+        _shown_equals(tr.locator("[data-role=baseline] .value").inner_text(), metric["baseline"]["mean"])
+        row = metric["plans"][0]
+        _shown_equals(tr.locator("[data-role=mean] .value").inner_text(), row["mean"])
+        _shown_equals(tr.locator("[data-role=delta]").inner_text(), row["delta"])
+        if row["percent_change"] is not None:
+            _shown_equals(tr.locator("[data-role=percent]").inner_text(), row["percent_change"])
+        assert float(tr.locator("[data-role=mean]").get_attribute("data-value")) == row["mean"]
+        # one seed on each side: no spread to judge against, and the page says so
+        expect(tr.locator("[data-role=spread]")).to_contain_text("spread unknown")
+        checked += 1
+    assert checked == 11  # the five metrics and their six raw quantities
+    expect(page.locator("svg.chart polygon.radar")).to_have_count(2)
+    expect(page.locator("#per-target-chart rect.bar")).to_have_count(2 * 21)  # 21 protocol targets, 2 sides
+    heatmaps = page.locator("#heatmaps figure.heatmap svg")
+    expect(heatmaps).to_have_count(2)
+    assert heatmaps.first.locator("rect").count() > 24 * 50  # 24 muscles × the movement sequence's time bins
+    artifacts.shot(page, "07-compare")
+
+    with page.expect_download() as download:
+        page.click("#download-csv")
+    csv_text = open(download.value.path()).read()
+    assert csv_text.splitlines()[0].startswith("metric,unit,plan_id") and f",{plan_id}," in csv_text
+    with page.expect_download() as download:
+        page.click("#download-json")
+    assert json.loads(open(download.value.path()).read())["metrics"] == comparison["metrics"]
+
+    # the plan has results now: a change is saved as version 2, and the diff says what changed
+    page.goto(f"/#/plans/{plan_id}")
+    expect(page.locator("#save-plan")).to_have_text("Save as a new version")
+    page.locator(".edit-row").first.get_by_label("y (+ = posterior)").fill("-3")
+    page.click("#save-plan")
+    expect(page.locator("h1 .badge").first).to_have_text("v2")
+    expect(page.locator("[role=status]").first).to_contain_text("Saved as version 2")
+    page.select_option("#diff-from", str(plan_id))
+    page.click("#diff-button")
+    expect(page.locator("#diff-result .diff-changed")).to_contain_text("5")
+    expect(page.locator("#diff-result .diff-changed")).to_contain_text("3")
+    artifacts.shot(page, "08-plan-v2-diff")
+
+
+def test_a_running_training_can_be_cancelled_from_its_progress_bar(page, live_server, artifacts):
+    with live_server.api() as api:
+        subject_id = api.get("/api/v1/subjects", params={"code": "reference"}).json()["items"][0]["id"]
+        edits = [{"type": "remove_muscle", "muscles": ["rsp"]}]
+        plan = api.post("/api/v1/plans", json={"subject_id": subject_id, "name": "to cancel", "edits": edits}).json()
+    page.goto(f"/#/plans/{plan['id']}")
+    page.select_option("#train-budget-kind", "minutes")
+    page.fill("#train-budget", "30")
+    page.click("#queue-training")
+    job = page.locator("#plan-jobs .job").first
+    expect(job).to_have_attribute("data-state", "running", timeout=JOB_LIMIT_MS)
+    job.locator(".cancel-job").click()
+    expect(job).to_have_attribute("data-state", "cancelled", timeout=JOB_LIMIT_MS)
+    artifacts.shot(page, "09-plan-cancelled")
+    with live_server.api() as api:
+        assert api.get(f"/api/v1/jobs?plan_id={plan['id']}").json()["items"][0]["state"] == "cancelled"
