@@ -2,13 +2,13 @@
 import { h, num } from "./ui.js";
 
 export const FIVE = [
-  { key: "accuracy_per_mm", label: "Accuracy (Ac)", unit: "1/mm",
+  { key: "accuracy_per_mm", short: "Accuracy", label: "Accuracy (Ac)", unit: "1/mm",
     raw: [["mean_error_mm", "mean final distance", "mm"], ["median_error_mm", "median final distance", "mm"]] },
-  { key: "metabolic_efficiency_per_n", label: "Metabolic efficiency (ME)", unit: "1/N",
+  { key: "metabolic_efficiency_per_n", short: "Efficiency", label: "Metabolic efficiency (ME)", unit: "1/N",
     raw: [["mean_tension_n", "mean muscle tension", "N"]] },
-  { key: "agility_per_s", label: "Agility (Ag)", unit: "1/s", raw: [["mean_reach_time_s", "mean time to within 1 mm", "s"]] },
-  { key: "rom_percent", label: "Range of motion (ROM)", unit: "%", raw: [["rom_volume_mm3", "hull of reached points", "mm³"]] },
-  { key: "symmetry", label: "Symmetry (Sym)", unit: "1", raw: [["mean_asymmetry", "mean left–right excitation difference", "1"]] },
+  { key: "agility_per_s", short: "Agility", label: "Agility (Ag)", unit: "1/s", raw: [["mean_reach_time_s", "mean time to within 1 mm", "s"]] },
+  { key: "rom_percent", short: "ROM", label: "Range of motion (ROM)", unit: "%", raw: [["rom_volume_mm3", "hull of reached points", "mm³"]] },
+  { key: "symmetry", short: "Symmetry", label: "Symmetry (Sym)", unit: "1", raw: [["mean_asymmetry", "mean left–right excitation difference", "1"]] },
 ];
 
 /** Every compared quantity in display order: [{key, label, unit, primary}] */
@@ -47,11 +47,10 @@ export function evaluationsTable(evaluations, caption) {
     const stats = meanSd(evaluations.map((e) => e.metrics[r.key]));
     return h("tr", { class: r.primary ? "primary" : "raw", "data-metric": r.key },
       h("th", { scope: "row" }, r.primary ? r.label : h("span", { class: "raw-label" }, r.label)),
-      h("td", { class: "num" }, meanSdText(stats, r.unit)),
-      h("td", { class: "unit" }, unitText(r.unit)));
+      h("td", { class: "num", "data-value": stats.mean ?? "" }, meanSdText(stats, r.unit)));
   });
   return h("table", { class: "metrics" },
     h("caption", {}, caption || `mean ± sd over ${seeds.length} seed${seeds.length === 1 ? "" : "s"} (${seeds.join(", ")})`),
-    h("thead", {}, h("tr", {}, h("th", { scope: "col" }, "metric"), h("th", { scope: "col" }, "value"), h("th", { scope: "col" }, "unit"))),
+    h("thead", {}, h("tr", {}, h("th", { scope: "col" }, "metric"), h("th", { scope: "col", class: "num" }, "mean ± sd"))),
     h("tbody", {}, rows));
 }

@@ -36,6 +36,9 @@ CHROMIUM_ARGS = [
 VIEWPORT = {"width": 1280, "height": 800}
 REPO = Path(__file__).resolve().parents[2]
 ARTIFACTS = REPO / "test-artifacts" / "e2e"
+#: How long expect() waits for the page to get there: the box is small and shared (trainings take both cores),
+#: so a reply that takes milliseconds when idle can take seconds. A bound on waiting, not a timed assertion.
+EXPECT_WAIT_MS = 30_000
 SERVER_START_LIMIT_S = 120.0  # migrating a fresh database and writing the reference meshes takes seconds
 
 #: The users of the live server: (role, team); every one has the password tests.store.fixtures.PASSWORD.
@@ -137,8 +140,9 @@ def base_url(live_server) -> str:
 def browser():
     if not os.path.exists(CHROMIUM):
         pytest.skip(f"browser tests skipped: {CHROMIUM} is missing (make test installs Debian's chromium package)")
-    from playwright.sync_api import sync_playwright
+    from playwright.sync_api import expect, sync_playwright
 
+    expect.set_options(timeout=EXPECT_WAIT_MS)
     with sync_playwright() as pw:
         chromium = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         yield chromium
@@ -172,6 +176,8 @@ def signed_in_context(browser, server: LiveServer, username: str = "alice"):
 @pytest.fixture
 def page(browser, live_server, request, artifacts):
     """A 1280×800 page signed in as alice (surgeon, Team A). A failing test leaves its last screen behind."""
+    failed_shot = artifacts.folder / f"FAILED-{request.node.name}.png"
+    failed_shot.unlink(missing_ok=True)  # from an earlier run
     context = signed_in_context(browser, live_server)
     pg = context.new_page()
     yield pg

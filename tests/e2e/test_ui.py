@@ -17,6 +17,7 @@ from playwright.sync_api import expect
 
 from tests.e2e.conftest import signed_in_context
 
+SEEDS = [0, 1]  # two seeds a side, so the page has a seed spread to judge each difference against
 TINY_STEPS = 300  # env steps of a warm-started retrain: the protocol runs dominate, seconds in all
 JOB_LIMIT_MS = 240_000  # generous: on a busy 2-core box a tiny job still waits for torch and the protocol
 MOVE_Y_MM = -5.0  # right superficial masseter insertion 5 mm anterior (−y), the README's mild what-if
@@ -42,7 +43,7 @@ def _queue_unedited_baseline(server) -> int:
     with server.api() as api:
         subject_id = api.get("/api/v1/subjects", params={"code": "reference"}).json()["items"][0]["id"]
         plan = api.post("/api/v1/plans", json={"subject_id": subject_id, "name": "unedited", "edits": []}).json()
-        reply = api.post(f"/api/v1/plans/{plan['id']}/jobs", json={"seeds": [0], "total_steps": TINY_STEPS})
+        reply = api.post(f"/api/v1/plans/{plan['id']}/jobs", json={"seeds": SEEDS, "total_steps": TINY_STEPS})
         assert reply.status_code == 202, reply.text
         return plan["id"]
 
@@ -129,8 +130,10 @@ def test_surgeon_plans_an_edit_retrains_and_compares_with_the_baseline(page, liv
     page.click("#new-plan")
     page.fill("#plan-name", "rsm insertion 5 mm anterior")
     page.select_option("#new-edit-type", "move_attachment")
-    page.click("#add-edit")
+    page.focus("#add-edit")
+    page.keyboard.press("Enter")  # buttons are buttons: the keyboard works too
     row = page.locator(".edit-row").first
+    expect(row.get_by_label("Muscle")).to_be_focused()
     row.get_by_label("Muscle").select_option("rsm")
     row.get_by_label("End").select_option("insertion")
     row.get_by_label("y (+ = posterior)").fill("-45")
@@ -148,17 +151,24 @@ def test_surgeon_plans_an_edit_retrains_and_compares_with_the_baseline(page, liv
         {"type": "move_attachment", "muscle": "rsm", "end": "insertion", "offset_mm": [0.0, MOVE_Y_MM, 0.0]}
     ]
 
-    # a tiny retrain; its bar follows the job over SSE until it is full
-    page.fill("#train-seeds", "0")
+    # the edited envelope is not computed yet: the preview says so and offers the (minutes-long) job
+    page.click("#preview-envelope")
+    expect(page.locator("#plan-envelope")).to_contain_text("not computed yet")
+    expect(page.locator("#plan-envelope .compute-envelope")).to_be_visible()
+
+    # a tiny retrain per seed; each bar follows its job over SSE until it is full
+    page.fill("#train-seeds", ", ".join(map(str, SEEDS)))
     page.select_option("#train-budget-kind", "total_steps")
     page.fill("#train-budget", str(TINY_STEPS))
     page.click("#queue-training")
-    job = page.locator("#plan-jobs .job").first
-    expect(job).to_have_attribute("data-state", re.compile("queued|running|succeeded"))
+    jobs = page.locator("#plan-jobs .job")
+    expect(jobs).to_have_count(len(SEEDS))
     artifacts.shot(page, "05-plan-training")
-    expect(job).to_have_attribute("data-state", "succeeded", timeout=JOB_LIMIT_MS)
-    assert job.locator("progress").evaluate("el => el.value") == 100
-    expect(job.locator(".cancel-job")).to_be_hidden()
+    for k in range(len(SEEDS)):
+        job = jobs.nth(k)
+        expect(job).to_have_attribute("data-state", "succeeded", timeout=JOB_LIMIT_MS)
+        assert job.locator("progress").evaluate("el => el.value") == 100
+        expect(job.locator(".cancel-job")).to_be_hidden()
     expect(page.locator("#plan-results table.metrics")).to_be_visible()
     artifacts.shot(page, "06-plan-trained")
 
@@ -167,23 +177,32 @@ def test_surgeon_plans_an_edit_retrains_and_compares_with_the_baseline(page, liv
     table = page.locator("#comparison-table")
     expect(table).to_be_visible()
     with live_server.api() as api:
-        assert api.get(f"/api/v1/jobs?plan_id={baseline_id}").json()["items"][0]["state"] == "succeeded"
+        assert {j["state"] for j in api.get(f"/api/v1/jobs?plan_id={baseline_id}").json()["items"]} == {"succeeded"}
         comparison = api.get("/api/v1/comparisons", params={"plans": str(plan_id)}).json()
     assert comparison["baseline"]["plan_id"] == baseline_id
-    checked = 0
+    verdicts = []
     for metric in comparison["metrics"]:
         tr = table.locator(f"tr[data-metric='{metric['metric']}']")
-        _shown_equals(tr.locator("[data-role=baseline] .value").inner_text(), metric["baseline"]["mean"])
-        row = metric["plans"][0]
-        _shown_equals(tr.locator("[data-role=mean] .value").inner_text(), row["mean"])
+        base, row = metric["baseline"], metric["plans"][0]
+        assert base["n"] == row["n"] == len(SEEDS)
+        mean_sd = tr.locator("[data-role=baseline] .value").inner_text().split("±")
+        _shown_equals(mean_sd[0], base["mean"])
+        _shown_equals(mean_sd[1], base["sd"])
+        mean_sd = tr.locator("[data-role=mean] .value").inner_text().split("±")
+        _shown_equals(mean_sd[0], row["mean"])
+        _shown_equals(mean_sd[1], row["sd"])
         _shown_equals(tr.locator("[data-role=delta]").inner_text(), row["delta"])
         if row["percent_change"] is not None:
             _shown_equals(tr.locator("[data-role=percent]").inner_text(), row["percent_change"])
         assert float(tr.locator("[data-role=mean]").get_attribute("data-value")) == row["mean"]
-        # one seed on each side: no spread to judge against, and the page says so
-        expect(tr.locator("[data-role=spread]")).to_contain_text("spread unknown")
-        checked += 1
-    assert checked == 11  # the five metrics and their six raw quantities
+        # a difference inside the seed spread is marked as such (≈, greyed); one beyond it is not
+        spread, delta = tr.locator("[data-role=spread]").inner_text(), tr.locator("[data-role=delta]").inner_text()
+        if row["exceeds_seed_spread"]:
+            assert spread == "exceeds seed spread" and not delta.startswith("≈")
+        else:
+            assert spread == "within seed spread" and delta.startswith("≈")
+        verdicts.append(row["exceeds_seed_spread"])
+    assert len(verdicts) == 11  # the five metrics and their six raw quantities
     expect(page.locator("svg.chart polygon.radar")).to_have_count(2)
     expect(page.locator("#per-target-chart rect.bar")).to_have_count(2 * 21)  # 21 protocol targets, 2 sides
     heatmaps = page.locator("#heatmaps figure.heatmap svg")
@@ -198,6 +217,16 @@ def test_surgeon_plans_an_edit_retrains_and_compares_with_the_baseline(page, liv
     with page.expect_download() as download:
         page.click("#download-json")
     assert json.loads(open(download.value.path()).read())["metrics"] == comparison["metrics"]
+
+    # the subject page now shows the baseline's metrics (mean over its seeds, as the API has them)
+    page.goto("/#/subjects")
+    page.click("#subjects-table a:text('reference')")
+    baseline_cell = page.locator("#baseline-metrics tr[data-metric='mean_error_mm'] td")
+    expect(baseline_cell).to_have_attribute("data-value", re.compile(r"\d"))
+    mean_error = next(m for m in comparison["metrics"] if m["metric"] == "mean_error_mm")["baseline"]["mean"]
+    assert float(baseline_cell.get_attribute("data-value")) == pytest.approx(mean_error, rel=1e-12)
+    assert baseline_cell.inner_text().endswith(" mm")
+    expect(page.locator("#plans-table")).to_contain_text("rsm insertion 5 mm anterior")
 
     # the plan has results now: a change is saved as version 2, and the diff says what changed
     page.goto(f"/#/plans/{plan_id}")
@@ -228,4 +257,7 @@ def test_a_running_training_can_be_cancelled_from_its_progress_bar(page, live_se
     expect(job).to_have_attribute("data-state", "cancelled", timeout=JOB_LIMIT_MS)
     artifacts.shot(page, "09-plan-cancelled")
     with live_server.api() as api:
-        assert api.get(f"/api/v1/jobs?plan_id={plan['id']}").json()["items"][0]["state"] == "cancelled"
+        job_id = api.get(f"/api/v1/jobs?plan_id={plan['id']}").json()["items"][0]["id"]
+        assert api.get(f"/api/v1/jobs/{job_id}").json()["state"] == "cancelled"
+    page.click("nav a:text('Jobs')")
+    expect(page.locator(f"#jobs-table tr[data-job-id='{job_id}']")).to_contain_text("cancelled")

@@ -13,6 +13,12 @@ function statCell(stats, unit, attrs) {
     h("span", { class: "value" }, text), stats.n ? h("span", { class: "n muted" }, ` (n=${stats.n})`) : null);
 }
 
+/** "better" / "worse" / "" for a change, given which way is better for the metric. */
+function direction(delta, higherIsBetter) {
+  if (delta === null || delta === undefined || delta === 0 || higherIsBetter === undefined) return "";
+  return (delta > 0) === higherIsBetter ? "better" : "worse";
+}
+
 function spreadVerdict(exceeds, row) {
   if (exceeds === true) return h("span", { class: "spread exceeds" }, "exceeds seed spread");
   if (exceeds === false) return h("span", { class: "spread within" }, "within seed spread");
@@ -38,7 +44,8 @@ function comparisonTable(table) {
         const cls = within ? "within-spread" : "";
         return [
           statCell(row, m.unit, { "data-role": "mean", "data-plan": row.plan_id, class: `num ${cls}` }),
-          h("td", { class: `num ${cls}`, "data-role": "delta", "data-plan": row.plan_id, "data-value": row.delta ?? "" },
+          h("td", { class: `num ${cls} ${direction(row.delta, m.higher_is_better)}`, "data-role": "delta", "data-plan": row.plan_id,
+            "data-value": row.delta ?? "", title: direction(row.delta, m.higher_is_better) },
             within ? "≈ " : "", signed(row.delta)),
           h("td", { class: `num ${cls}`, "data-role": "percent", "data-plan": row.plan_id, "data-value": row.percent_change ?? "" },
             row.percent_change === null ? "–" : `${signed(row.percent_change)} %`),
@@ -47,14 +54,15 @@ function comparisonTable(table) {
       }));
   });
   return h("div", { class: "table-scroll" }, h("table", { class: "compare", id: "comparison-table" },
-    h("caption", {}, "Mean ± sample sd over seeds (n = seeds); delta and % change of each plan against the baseline. ",
+    h("caption", {}, "Mean ± sample sd over seeds (n = seeds); delta and % change of each plan against the baseline, ",
+      "green where the plan is better, red where worse, grey with ≈ where the difference is within the seed spread. ",
       h("span", { class: "muted" }, table.rule)),
     h("thead", {}, head1, head2), h("tbody", {}, body)));
 }
 
 function radar(table) {
   const byKey = new Map(table.metrics.map((m) => [m.metric, m]));
-  const axes = FIVE.map((m) => ({ label: m.label.replace(/ \(.*\)/, ""), key: m.key }));
+  const axes = FIVE.map((m) => ({ label: m.short, key: m.key }));
   const ratio = (a, b) => (a === null || b === null || b === 0 ? NaN : a / b);
   const series = [{ label: "baseline", values: axes.map(() => 1) }];
   table.plans.forEach((p, k) => series.push({
