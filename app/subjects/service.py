@@ -12,7 +12,7 @@ from __future__ import annotations
 import shlex
 from pathlib import Path
 
-from sqlalchemy import func, select
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
 
 from app.jobs import queue
@@ -23,7 +23,7 @@ from app.sim.build import export_mjcf
 from app.store import audit, files, results
 from app.store.audit import Actor
 from app.store.errors import Conflict, Forbidden, InvalidInput, NotFound
-from app.store.models import Evaluation, Job, Plan, Policy, Subject, SubjectMesh, Team
+from app.store.models import Envelope, Evaluation, Job, JobLog, Plan, Policy, Subject, SubjectMesh, Team
 from app.store.subjects import MESH_MEDIA_TYPE, mesh_shas, model_of, subject_snapshot
 from app.subjects.importer import PreparedSubject, check_code, prepare_import
 from app.subjects.landmarks import template_csv
@@ -155,7 +155,8 @@ def readiness(session: Session, actor: Actor, row: Subject) -> dict:
     if row.source == "reference":
         out["baseline"] = {"state": "ready", "policy": "shipped baseline brain (models/baseline-reference.pt)"}
     else:
-        plan = default_baseline(session, actor, row.id)
+        team = session.get(Team, row.team_id)
+        plan = default_baseline(session, _team_actor(actor, team), row.id)  # the subject's team's baseline plan
         if plan is not None:
             metrics = latest_evaluations(session, plan.id)[0].metrics
             out["baseline"] = {"state": "ready", "plan_id": plan.id,
@@ -245,6 +246,11 @@ def delete_subject(session: Session, actor: Actor, row: Subject) -> dict:
     if running:
         raise Conflict(f"subject {row.code!r}: job(s) {running} are running; cancel them first", field="subject")
     before = subject_snapshot(row)
+    job_ids = [j.id for j in jobs]
+    if job_ids:
+        session.execute(delete(JobLog).where(JobLog.job_id.in_(job_ids)))
+        # a computed envelope is keyed by model hash and kept; it only loses the link to its job
+        session.execute(update(Envelope).where(Envelope.job_id.in_(job_ids)).values(job_id=None))
     for job in jobs:
         session.delete(job)
     session.flush()

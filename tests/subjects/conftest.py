@@ -14,6 +14,7 @@ import trimesh
 from app.sim.reference import reference_subject
 from app.sim.reference.procedural import procedural_meshes
 from app.subjects.landmarks import subject_landmarks
+from tests.store.fixtures import *  # noqa: F403  (db_url, engine, pg_admin, pg_database, sqlite_template)
 
 FILE_NAMES = {"jaw": "mandible", "skull": "skull", "hyoid": "hyoid"}
 
