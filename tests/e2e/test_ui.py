@@ -48,7 +48,7 @@ def _queue_unedited_baseline(server) -> int:
         return plan["id"]
 
 
-def test_pages_scripts_and_api_refuse_access_without_a_session(live_server, anon_page):
+def test_pages_scripts_and_api_refuse_access_without_a_session(live_server):
     with httpx.Client(base_url=live_server.base_url, follow_redirects=False) as anon:
         assert anon.get("/").status_code == 303 and anon.get("/").headers["location"] == "/login"
         assert anon.get("/static/js/app.js").status_code == 401  # the app's code wants a session too
@@ -61,6 +61,9 @@ def test_pages_scripts_and_api_refuse_access_without_a_session(live_server, anon
     with httpx.Client(base_url=live_server.base_url, cookies={"posselt_session": "x" * 43}) as forged:
         assert forged.get("/", follow_redirects=False).status_code == 303  # a made-up cookie is no session
         assert forged.get("/api/v1/subjects").status_code == 401
+
+
+def test_a_page_opened_without_a_session_goes_to_sign_in(anon_page):
     anon_page.goto("/#/plans/1")
     expect(anon_page).to_have_url(re.compile(r"/login#/plans/1$"))
     expect(anon_page.locator("#login-form")).to_be_visible()
@@ -209,6 +212,7 @@ def test_surgeon_plans_an_edit_retrains_and_compares_with_the_baseline(page, liv
     expect(heatmaps).to_have_count(2)
     assert heatmaps.first.locator("rect").count() > 24 * 50  # 24 muscles × the movement sequence's time bins
     artifacts.shot(page, "07-compare")
+    assert page.evaluate("document.documentElement.scrollWidth") <= 1280  # fits 1280×800 without sideways scrolling
 
     with page.expect_download() as download:
         page.click("#download-csv")
