@@ -16,6 +16,7 @@ from app.planner.protocol import ProtocolError
 from app.sim.anatomy import SubjectError
 from app.sim.edits import EditError
 from app.store.errors import AuthError, Conflict, Forbidden, InvalidInput, NotFound
+from app.subjects.errors import SubjectImportError
 
 log = logging.getLogger("posselt.api")
 
@@ -45,6 +46,10 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(InvalidInput)
     async def _invalid(_request: Request, exc: InvalidInput):
         return unprocessable(exc.field, str(exc), "invalid_input")
+
+    @app.exception_handler(SubjectImportError)
+    async def _subject_import(_request: Request, exc: SubjectImportError):
+        return unprocessable(exc.field, str(exc), "subject_import_error")
 
     @app.exception_handler(SubjectError)
     async def _subject(_request: Request, exc: SubjectError):

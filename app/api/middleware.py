@@ -6,7 +6,9 @@ import json
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-DEFAULT_MAX_BODY_BYTES = 1 << 20  # 1 MiB: a plan is a few kB; subject uploads (later) get their own limit
+DEFAULT_MAX_BODY_BYTES = 1 << 20  # 1 MiB: a plan is a few kB; subject uploads get their own limit
+UPLOAD_MAX_BODY_BYTES = 1 << 30  # 1 GiB: a subject's meshes (5 million faces as binary STL is 250 MB)
+UPLOAD_PATHS = frozenset({"/api/v1/subjects/import"})  # streamed to disk by the route, never held here
 
 
 async def _reply(send: Send, status: int, detail: str) -> None:
@@ -22,21 +24,26 @@ async def _reply(send: Send, status: int, detail: str) -> None:
 class BodyLimit:
     """Refuse request bodies over `max_bytes` with 413, whether or not Content-Length says so up front."""
 
-    def __init__(self, app: ASGIApp, max_bytes: int = DEFAULT_MAX_BODY_BYTES):
-        self.app, self.max_bytes = app, max_bytes
+    def __init__(self, app: ASGIApp, max_bytes: int = DEFAULT_MAX_BODY_BYTES,
+                 upload_max_bytes: int = UPLOAD_MAX_BODY_BYTES):  # fmt: skip
+        self.app, self.max_bytes, self.upload_max_bytes = app, max_bytes, upload_max_bytes
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["method"] in ("GET", "HEAD", "OPTIONS"):
             return await self.app(scope, receive, send)
-        too_big = f"request body over the {self.max_bytes // 1024} KiB limit"
+        upload = scope["path"] in UPLOAD_PATHS
+        limit = self.upload_max_bytes if upload else self.max_bytes
+        too_big = f"request body over the {limit // 1024} KiB limit"
         for name, value in scope["headers"]:
             if name == b"content-length":
                 try:
                     declared = int(value)
                 except ValueError:
                     return await _reply(send, 400, "malformed Content-Length")
-                if declared > self.max_bytes:
+                if declared > limit:
                     return await _reply(send, 413, too_big)
+        if upload:  # passed through as it arrives (the route spools it to disk), counted on the way
+            return await self.app(scope, _counted(receive, limit), send)
         chunks, size = [], 0
         while True:
             message = await receive()
@@ -59,6 +66,19 @@ class BodyLimit:
             return await receive()
 
         await self.app(scope, replay, send)
+
+
+def _counted(receive: Receive, limit: int) -> Receive:
+    """A body stream that ends (as a disconnect) once more than `limit` bytes arrived without Content-Length."""
+    size = 0
+
+    async def counted() -> Message:
+        nonlocal size
+        message = await receive()
+        size += len(message.get("body", b""))
+        return {"type": "http.disconnect"} if size > limit else message
+
+    return counted
 
 
 SECURITY_HEADERS = [

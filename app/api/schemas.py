@@ -119,6 +119,13 @@ class SubjectOut(Out):
 class SubjectDetail(SubjectOut):
     model: dict[str, Any]
     meshes: dict[str, str] = Field(default_factory=dict, description="body → sha256 of its STL in the file store")
+    readiness: dict[str, Any] = Field(default_factory=dict, description="envelope and baseline brain: ready or job")
+
+
+class SubjectImported(Out):
+    subject: SubjectOut
+    log: list[str] = Field(description="what the import did, step by step (units decided, holes closed, …)")
+    readiness: dict[str, Any]
 
 
 class PlanCreate(In):

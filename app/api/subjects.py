@@ -1,11 +1,15 @@
-"""Subjects: list, read, their envelope; import is the importer's (a later issue)."""
+"""Subjects: list, read, import (upload of meshes + landmarks, as the admin CLI), their envelope."""
 
 from __future__ import annotations
 
 import json
+import shutil
+import tempfile
+from pathlib import Path
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Query, Request
+from fastapi import APIRouter, File, Form, Query, Request, UploadFile
+from fastapi import Path as PathParam
 from fastapi.responses import FileResponse, JSONResponse
 
 from app.api import present, schemas
@@ -13,9 +17,10 @@ from app.api.deps import DB, Paging, Principal, json_with_etag, page
 from app.jobs import submit
 from app.store import files, results, subjects
 from app.store.errors import NotFound
+from app.subjects import service
 
 router = APIRouter(tags=["subjects"])
-IdPath = Annotated[int, Path(ge=1, le=2**31 - 1)]
+IdPath = Annotated[int, PathParam(ge=1, le=2**31 - 1)]
 
 
 @router.get("/subjects", response_model=schemas.Page[schemas.SubjectOut])
@@ -31,14 +36,56 @@ async def list_subjects(
     return json_with_etag(request, page([present.subject_out(r) for r in rows], total, paging))
 
 
-@router.post("/subjects/import", status_code=501, response_model=schemas.Message, responses={501: {}})
-def import_subject(actor: Principal):
-    """Not yet: importing a patient's meshes and landmarks arrives with the importer (app/subjects), with the
-    same validation as the admin CLI."""
-    return JSONResponse(
-        status_code=501,
-        content={"detail": "subject import is not implemented yet (it arrives with the mesh/landmark importer)"},
-    )
+@router.post("/subjects/import", status_code=201, response_model=schemas.SubjectImported,
+             responses={409: {}, 413: {}, 422: {}})  # fmt: skip
+def import_subject(
+    actor: Principal,
+    session: DB,
+    name: Annotated[str, Form(description="pseudonymous subject code (never the patient's name)", max_length=64)],
+    mandible: Annotated[UploadFile, File(description="mandible mesh: STL, OBJ, PLY, OFF, GLB/glTF")],
+    skull: Annotated[UploadFile, File(description="skull mesh")],
+    landmarks: Annotated[UploadFile, File(description="3D Slicer .mrk.json or .fcsv, or CSV name,x,y,z")],
+    hyoid: Annotated[UploadFile | None, File(description="hyoid mesh (optional)")] = None,
+    team: Annotated[str | None, Form(description="admins: the team; others import into their own")] = None,
+    units: Annotated[str, Form(pattern="^(auto|mm|m)$")] = "auto",
+    mesh_space: Annotated[str, Form(pattern="^(auto|lps|ras)$")] = "auto",
+    mandible_mass_kg: Annotated[float, Form()] = 0.2,
+    from_reference: Annotated[bool, Form(description="fill missing landmarks from the reference")] = False,
+    baseline_minutes: Annotated[float, Form(gt=0, le=24 * 60)] = service.BASELINE_MINUTES,
+    baseline_steps: Annotated[int | None, Form(ge=1, le=50_000_000)] = None,
+):
+    """Import a patient's jaw from meshes and landmarks — the admin CLI's `posselt subject import`, same checks.
+    201 with the subject, the import's log and its readiness (envelope and baseline brain queued); 422 naming the
+    bad option or landmark; 409 when the code is taken. Nothing is written unless every check passes."""
+    lines: list[str] = []
+    with tempfile.TemporaryDirectory(prefix="posselt-upload-") as folder:
+        paths = {}
+        for field, upload in (("mandible", mandible), ("skull", skull), ("landmarks", landmarks), ("hyoid", hyoid)):
+            if upload is None:
+                continue
+            paths[field] = Path(folder) / f"{field}{_suffix(upload.filename or '')}"
+            with open(paths[field], "wb") as out:
+                shutil.copyfileobj(upload.file, out, 1 << 20)
+        with files.removed_on_failure():  # the commit inside: a failed commit removes the new blobs too
+            row = service.import_subject(
+                session, actor, team=team, name=name, mandible=paths["mandible"], skull=paths["skull"],
+                hyoid=paths.get("hyoid"), landmarks=paths["landmarks"], units=units, mesh_space=mesh_space,
+                mandible_mass_kg=mandible_mass_kg, from_reference=from_reference, baseline_minutes=baseline_minutes,
+                baseline_steps=baseline_steps, report=lines.append,
+            )  # fmt: skip
+            out = schemas.SubjectImported(subject=present.subject_out(row), log=lines,
+                                          readiness=service.readiness(session, actor, row))  # fmt: skip
+            session.commit()
+    return out
+
+
+def _suffix(filename: str) -> str:
+    """The upload's format from its name (`.mrk.json` kept whole); the name itself is never used on disk."""
+    name = filename.lower()
+    if name.endswith(".mrk.json"):
+        return ".mrk.json"
+    suffix = Path(name).suffix
+    return suffix if suffix.isascii() and suffix[1:].isalnum() else ""
 
 
 @router.get("/subjects/{subject_id}", response_model=schemas.SubjectDetail)
@@ -48,6 +95,7 @@ async def get_subject(subject_id: IdPath, request: Request, actor: Principal, se
         **present.subject_out(row).model_dump(),
         model=json.loads(row.model_json),
         meshes=subjects.mesh_shas(session, row),
+        readiness=service.readiness(session, actor, row),
     )
     return json_with_etag(request, detail)
 
@@ -57,7 +105,7 @@ async def get_subject(subject_id: IdPath, request: Request, actor: Principal, se
     response_class=FileResponse,
     responses={200: {"content": {"model/stl": {}}}},
 )
-def subject_mesh(subject_id: IdPath, body: Annotated[str, Path(pattern="^(skull|jaw|hyoid)$")], actor: Principal,
+def subject_mesh(subject_id: IdPath, body: Annotated[str, PathParam(pattern="^(skull|jaw|hyoid)$")], actor: Principal,
                  session: DB):  # fmt: skip
     """One bone's mesh (binary STL, subject-frame mm), from the content-addressed file store."""
     row = subjects.get_subject(session, actor, subject_id)

@@ -33,9 +33,10 @@ def test_the_reference_subject_is_seeded_and_shared_with_every_team(client, user
     assert len(detail["model"]["muscles"]) == 24
 
 
-def test_subject_import_is_not_implemented_yet_and_says_so(client, users):
+def test_a_subject_import_without_its_files_is_a_422_naming_each_missing_part(client, users):
     r = client.post("/api/v1/subjects/import", headers=users["alice"].headers)
-    assert r.status_code == 501 and "importer" in r.json()["detail"]
+    assert r.status_code == 422
+    assert {tuple(e["loc"]) for e in r.json()["detail"]} >= {("body", "mandible"), ("body", "landmarks")}
 
 
 def test_a_plan_stores_its_edits_canonically_with_a_description_and_the_edited_models_hash(client, users, plan_of):

@@ -15,8 +15,6 @@ from tests.store.fixtures import add_user, empty_pg
 #: Operations that would cut the fuzzer's own credentials or never end: tested by hand in test_auth/test_jobs.
 EXCLUDED = [("DELETE", "/api/v1/tokens/{token_id}"), ("PATCH", "/api/v1/users/{user_id}"),
             ("POST", "/api/v1/auth/logout"), ("GET", "/api/v1/jobs/{job_id}/events")]  # fmt: skip
-#: The one deliberate 5xx: subject import answers 501 until the importer exists.
-NOT_YET = (501, "/api/v1/subjects/import")
 
 
 @pytest.fixture(scope="module", params=["sqlite", "postgresql"])
@@ -52,7 +50,7 @@ def test_no_input_makes_the_api_answer_with_a_server_error(fuzzed):
         @given(case=operation.as_strategy())
         def call(case):
             response = case.call(headers=headers)
-            if response.status_code >= 500 and (response.status_code, case.path) != NOT_YET:
+            if response.status_code >= 500:
                 failures.append(f"{case.method} {case.formatted_path} → {response.status_code}: {response.text[:200]}")
 
         call()
