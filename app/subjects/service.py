@@ -270,6 +270,10 @@ def delete_subject(session: Session, actor: Actor, row: Subject) -> dict:
     return {"deleted": before["id"], "plans": plan_ids, "jobs": [j.id for j in jobs]}
 
 
+#: The shipped template (every landmark name with the reference's coordinates); a test keeps it current.
+TEMPLATE_PATH = Path(__file__).with_name("landmark-template.csv")
+
+
 def landmark_template() -> str:
     from app.sim.reference import reference_subject
 
