@@ -174,3 +174,12 @@ def test_a_glb_scene_of_several_parts_is_read_as_one_mesh(tmp_path):
     bone = canonical(path)
 
     assert bone.mesh.is_watertight and len(bone.mesh.split(only_watertight=False)) == 2
+
+
+def test_a_gltf_with_its_buffer_beside_it_is_read(tmp_path, reference_bones):
+    for name, data in trimesh.exchange.gltf.export_gltf(trimesh.Scene(reference_bones["hyoid"])).items():
+        (tmp_path / ("hyoid.gltf" if name.endswith(".gltf") else name)).write_bytes(data)
+
+    bone = to_bone_mesh(read_mesh(tmp_path / "hyoid.gltf", "hyoid"), 1.0)
+
+    assert bone.mesh.volume == pytest.approx(reference_bones["hyoid"].volume, rel=1e-5)
