@@ -37,6 +37,22 @@ def _shown_equals(shown: str, value: float) -> None:
     assert figure == pytest.approx(value, abs=0.5 * 10 ** -len(digits) + 1e-12), (shown, value)
 
 
+def _script_errors(page, base_url: str) -> list[str]:
+    """Uncaught exceptions and console errors of the UI's own pages (the viewer's iframe has its own tests), but
+    not Chromium's note on each 4xx reply: the test provokes 422s and 404s on purpose and the page shows them."""
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(f"uncaught: {exc}"))
+
+    def on_console(msg):
+        url = (msg.location or {}).get("url", "")
+        expected = msg.text.startswith("Failed to load resource: the server responded with a status of 4")
+        if msg.type == "error" and url.startswith(base_url) and "/viewer/" not in url and not expected:
+            errors.append(f"console: {msg.text} ({url})")
+
+    page.on("console", on_console)
+    return errors
+
+
 def _queue_unedited_baseline(server) -> int:
     """The baseline the comparison needs: an unedited plan, trained tiny through the API (the queue runs in order,
     so it is done before the browser's plan is)."""
@@ -118,6 +134,7 @@ def test_api_errors_are_shown_as_messages(browser, live_server, page):
 
 def test_surgeon_plans_an_edit_retrains_and_compares_with_the_baseline(page, live_server, artifacts):
     baseline_id = _queue_unedited_baseline(live_server)
+    script_errors = _script_errors(page, live_server.base_url)
 
     # subjects → the reference subject, with its envelope figures
     page.goto("/")
@@ -231,6 +248,11 @@ def test_surgeon_plans_an_edit_retrains_and_compares_with_the_baseline(page, liv
     assert float(baseline_cell.get_attribute("data-value")) == pytest.approx(mean_error, rel=1e-12)
     assert baseline_cell.inner_text().endswith(" mm")
     expect(page.locator("#plans-table")).to_contain_text("rsm insertion 5 mm anterior")
+    page.check(f"#pick-{plan_id}")
+    page.click("#show-hulls")
+    expect(page.locator("iframe.viewer-frame")).to_have_attribute(
+        "src", f"/viewer/?subject={saved['subject_id']}&plans={plan_id}"
+    )
 
     # the plan has results now: a change is saved as version 2, and the diff says what changed
     page.goto(f"/#/plans/{plan_id}")
@@ -244,6 +266,7 @@ def test_surgeon_plans_an_edit_retrains_and_compares_with_the_baseline(page, liv
     expect(page.locator("#diff-result .diff-changed")).to_contain_text("5")
     expect(page.locator("#diff-result .diff-changed")).to_contain_text("3")
     artifacts.shot(page, "08-plan-v2-diff")
+    assert script_errors == []  # no script error and no content-security-policy violation on any page
 
 
 def test_a_running_training_can_be_cancelled_from_its_progress_bar(page, live_server, artifacts):

@@ -68,12 +68,20 @@ export async function subjectPage(view, { args: [id] }) {
   compareButton.addEventListener("click", () => {
     location.hash = `#/compare?plans=${[...selected].join(",")}`;
   });
+  const hullsButton = h("button", { type: "button", id: "show-hulls", class: "secondary", disabled: true }, "Show their envelopes in 3D");
+  const viewer = viewerFrame(`/viewer/?subject=${id}`, `3D view of subject ${subject.code}`);
+  hullsButton.addEventListener("click", () => {
+    const src = `/viewer/?subject=${id}&plans=${[...selected].join(",")}`;
+    viewer.querySelector("iframe").src = src;
+    viewer.querySelector("a").href = src;
+    viewer.scrollIntoView({ block: "nearest" });
+  });
   const planRows = plans.map((p) => {
     const box = h("input", { type: "checkbox", id: `pick-${p.id}`, "aria-label": `compare ${p.name}` });
     box.addEventListener("change", () => {
       if (box.checked) selected.add(p.id);
       else selected.delete(p.id);
-      compareButton.disabled = selected.size === 0;
+      compareButton.disabled = hullsButton.disabled = selected.size === 0;
     });
     return h("tr", {},
       h("td", {}, box),
@@ -99,10 +107,10 @@ export async function subjectPage(view, { args: [id] }) {
           h("tbody", {}, planRows))
         : h("p", { class: "muted" }, "No plans yet."),
       h("div", { class: "toolbar" },
-        compareButton,
+        compareButton, hullsButton,
         h("a", { class: "button", href: `#/plans/new?subject=${id}`, id: "new-plan" }, "New plan")),
       compareBox)),
-    section("3D view", viewerFrame(`/viewer/?subject=${id}`, `3D view of subject ${subject.code}`)));
+    section("3D view", viewer));
 
   loadEnvelope(envelopeBox, `/subjects/${id}/envelope`, "the unedited jaw");
   try {
