@@ -288,3 +288,42 @@ def test_a_running_training_can_be_cancelled_from_its_progress_bar(page, live_se
         assert api.get(f"/api/v1/jobs/{job_id}").json()["state"] == "cancelled"
     page.click("nav a:text('Jobs')")
     expect(page.locator(f"#jobs-table tr[data-job-id='{job_id}']")).to_contain_text("cancelled")
+
+
+def test_the_editor_writes_removals_from_the_muscle_grid_and_strength_as_a_percentage(page, live_server):
+    with live_server.api() as api:
+        subject_id = api.get("/api/v1/subjects", params={"code": "reference"}).json()["items"][0]["id"]
+    page.goto(f"/#/plans/new?subject={subject_id}")
+    page.fill("#plan-name", "pterygoids out, temporalis weak")
+    page.select_option("#new-edit-type", "remove_muscle")
+    page.click("#add-edit")
+    page.get_by_label("right superior lateral pterygoid (rsp)").check()
+    page.get_by_label("left superior lateral pterygoid (lsp)").check()
+    page.select_option("#new-edit-type", "scale_strength")
+    page.click("#add-edit")
+    weaken = page.locator(".edit-row").nth(1)
+    weaken.get_by_label("Muscle").select_option("rmt")
+    weaken.get_by_label("Strength").fill("40")
+    page.click("#save-plan")
+    expect(page).to_have_url(re.compile(r"#/plans/\d+$"))
+    with live_server.api() as api:
+        saved = api.get(f"/api/v1/plans/{page.url.rsplit('/', 1)[1]}").json()
+    assert saved["edits"] == [
+        {"type": "remove_muscle", "muscles": ["rsp", "lsp"]},
+        {"type": "scale_strength", "muscle": "rmt", "factor": 0.4},
+    ]
+    expect(page.locator(".edit-row").nth(1).get_by_label("Strength")).to_have_value("40")
+
+
+def test_saving_over_a_change_made_elsewhere_is_refused_with_a_message(page, live_server):
+    with live_server.api() as api:
+        subject_id = api.get("/api/v1/subjects", params={"code": "reference"}).json()["items"][0]["id"]
+        plan = api.post("/api/v1/plans", json={"subject_id": subject_id, "name": "shared plan", "edits": []}).json()
+        page.goto(f"/#/plans/{plan['id']}")
+        expect(page.locator("#plan-name")).to_have_value("shared plan")
+        assert api.patch(f"/api/v1/plans/{plan['id']}", json={"notes": "a colleague's note"}).status_code == 200
+    page.fill("#plan-name", "my name for it")
+    page.click("#save-plan")
+    expect(page.locator("#save-messages [role=alert]")).to_contain_text("changed since you read it")
+    with live_server.api() as api:
+        assert api.get(f"/api/v1/plans/{plan['id']}").json()["name"] == "shared plan"
