@@ -26,7 +26,7 @@ function seedsOf(job) {
  */
 export function watchJob(job, container, { onEnd } = {}) {
   const bar = h("progress", { max: 100, "aria-label": `progress of job ${job.id}` });
-  const state = h("span", { class: "job-state" });
+  const state = h("span", { class: "job-state", "aria-live": "polite" });
   const detail = h("span", { class: "job-detail muted" });
   const errorBox = h("div");
   const cancel = h("button", { type: "button", class: "secondary cancel-job" }, "Cancel");
