@@ -234,11 +234,18 @@ class Subject:
         return json.dumps(self.to_dict(), sort_keys=True, indent=indent)
 
     def model_hash(self) -> str:
-        """sha256 of the canonical JSON (+ PHYSICS_VERSION): the model's identity, recorded with every result."""
-        canonical = json.dumps(
-            {"physics_version": PHYSICS_VERSION, "subject": self.to_dict()}, sort_keys=True, separators=(",", ":")
-        )
-        return hashlib.sha256(canonical.encode()).hexdigest()
+        """sha256 of the canonical JSON (+ PHYSICS_VERSION): the model's identity, recorded with every result.
+
+        Computed once per instance (a Subject is frozen; `replace` makes a new one): the API asks for it on
+        every read of a subject, and serialising 24 muscles costs a millisecond."""
+        cached = self.__dict__.get("_model_hash")
+        if cached is None:
+            canonical = json.dumps(
+                {"physics_version": PHYSICS_VERSION, "subject": self.to_dict()}, sort_keys=True, separators=(",", ":")
+            )
+            cached = hashlib.sha256(canonical.encode()).hexdigest()
+            object.__setattr__(self, "_model_hash", cached)  # not a field: invisible to asdict, eq and replace
+        return cached
 
     @classmethod
     def from_dict(cls, d: dict) -> Subject:
