@@ -31,6 +31,7 @@ PLAYBACK_RUNS = ("accuracy", "agility")  # the runs whose every step is stored (
 #: one colour per overlaid plan / evaluation (RGB 0-255), colour-blind-safe (Okabe-Ito)
 SERIES_COLORS = ((0, 114, 178), (213, 94, 0), (0, 158, 115), (204, 121, 167), (230, 159, 0))
 REFERENCE_HULL_COLOR = (150, 150, 150)
+DISPLAY_MAX_FACES = 12_000  # per bone (the stored reference bones have up to 40 000)
 #: replayed incisor farther than this from the recorded one at any step: the pose is flagged as approximate
 REPLAY_TOLERANCE_MM = 0.05
 
@@ -141,9 +142,18 @@ class SceneData:
 # -- loading (access checked here) ---------------------------------------------------------------------------
 @functools.lru_cache(maxsize=16)
 def _mesh_from_blob(body: str, sha256: str) -> MeshData:
+    """A bone as drawn: the stored mesh decimated to DISPLAY_MAX_FACES (volume within 0.1 % on the reference
+    bones) — a browser without a GPU draws each frame in proportion to the triangles, and the planner's
+    figures never come from this copy."""
     import trimesh
 
+    from app.sim.meshes import MeshError, decimate
+
     mesh = trimesh.load(io.BytesIO(files.read_bytes(sha256)), file_type="stl", process=True)
+    try:
+        mesh = decimate(mesh, DISPLAY_MAX_FACES)
+    except MeshError:  # a mesh that cannot be simplified and stay closed is drawn as stored
+        pass
     return MeshData(body, np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.uint32))
 
 

@@ -26,6 +26,8 @@ log = logging.getLogger("posselt.viewer")
 FRAME_S = 1 / 30  # playback frame period: 30 frames/s
 PENDING_TTL_S = 60.0  # a registered scene not claimed by a connection within this is dropped
 SIDE_BY_SIDE_OFFSET_MM = 170.0  # between two jaws shown side by side (a skull is ~140 mm wide)
+CAST_SHADOWS_OR_DEFAULT_LIGHTS = False
+ENVIRONMENT_MAP = None
 BONE_OPACITY = 0.55  # see-through bones by default: the muscles run behind the ramus and zygoma
 BONE_COLORS = {"skull": (226, 218, 200), "jaw": (240, 232, 214), "hyoid": (226, 218, 200)}
 #: excitation colour map 0 → 1 (dark blue → teal → yellow → red), linear between the stops
@@ -112,6 +114,10 @@ class ClientView:
         # moves look_at along with a new position)
         client.camera.position = tuple(np.asarray(centre, float) + np.array([105.0, -235.0, 70.0]))
         client.camera.look_at = tuple(np.asarray(centre, float) + 0.0)
+        # software WebGL (most surgeons' browsers in a VM, and this box) spends its frame on shadow maps and
+        # image-based lighting: a key light and an ambient one draw the bones as clearly at a fraction of the cost
+        client.scene.configure_default_lights(enabled=CAST_SHADOWS_OR_DEFAULT_LIGHTS, cast_shadow=False)
+        client.scene.configure_environment_map(hdri=ENVIRONMENT_MAP)
         client.scene.add_light_ambient("/light/ambient", intensity=0.6)
         client.scene.add_light_directional("/light/key", intensity=1.6, wxyz=(0.92, -0.38, 0.0, 0.0))
 

@@ -43,7 +43,7 @@ def test_two_evaluations_play_in_sync_side_by_side_or_overlaid(live):
     ids = live.evaluation_ids[:2]
     known = {id(v) for v in live.viewer.views()}
     with _open(live, alice, "evaluations=" + ",".join(map(str, ids))) as ws:
-        wire.collect(ws, SCENE_WAIT_S, until=lambda m: "/eval1/incisor" in wire.names(m))
+        wire.collect(ws, SCENE_WAIT_S, until=lambda m: wire.has_button(m, "play"))
         (view,) = [v for v in live.viewer.views() if id(v) not in known]
         first, second = view.scene.playbacks["accuracy"]
         t = 3.456  # s: step 345 of both runs
@@ -68,7 +68,7 @@ def test_playback_runs_to_the_end_of_the_recording_and_stops(live):
     alice = live.signed_in("alice")
     known = {id(v) for v in live.viewer.views()}
     with _open(live, alice, f"evaluations={live.evaluation_ids[0]}") as ws:
-        messages = wire.collect(ws, SCENE_WAIT_S, until=lambda m: "/eval0/incisor" in wire.names(m))
+        messages = wire.collect(ws, SCENE_WAIT_S, until=lambda m: wire.has_button(m, "play"))
         (view,) = [v for v in live.viewer.views() if id(v) not in known]
         view.run_dropdown.value = "agility"
         end_s = view.scene.playbacks["agility"][0].duration_s

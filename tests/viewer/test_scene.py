@@ -90,7 +90,7 @@ def test_two_tabs_get_independent_scenes_and_playing_one_never_moves_the_other(l
     evaluation_id = live.evaluation_ids[0]
     with _open(live, alice, "subject=1") as subject_ws, _open(live, alice, f"evaluations={evaluation_id}") as eval_ws:
         subject_msgs = wire.collect(subject_ws, SCENE_WAIT_S, until=lambda m: "/hulls/0" in wire.names(m))
-        eval_msgs = wire.collect(eval_ws, SCENE_WAIT_S, until=lambda m: "/eval0/incisor" in wire.names(m))
+        eval_msgs = wire.collect(eval_ws, SCENE_WAIT_S, until=lambda m: wire.has_button(m, "play"))
         assert not any(n.startswith("/eval") for n in wire.names(subject_msgs))
         assert not any(n.startswith(("/subject", "/hulls")) for n in wire.names(eval_msgs))
 

@@ -67,6 +67,10 @@ def names(messages: list[dict], type_name: str | None = None) -> set[str]:
     return {m["name"] for m in messages if "name" in m and (type_name is None or m["type"] == type_name)}
 
 
+def has_button(messages: list[dict], label: str) -> bool:
+    return any(m["type"] == "GuiButtonMessage" and m["props"]["label"] == label for m in messages)
+
+
 def click(ws, messages: list[dict], label: str) -> None:
     """Press the GUI button labelled `label`, as viser's client does on a click."""
     uuids = [m["uuid"] for m in messages if m["type"] == "GuiButtonMessage" and m["props"]["label"] == label]
