@@ -327,3 +327,5 @@ def test_saving_over_a_change_made_elsewhere_is_refused_with_a_message(page, liv
     expect(page.locator("#save-messages [role=alert]")).to_contain_text("changed since you read it")
     with live_server.api() as api:
         assert api.get(f"/api/v1/plans/{plan['id']}").json()["name"] == "shared plan"
+    page.get_by_role("button", name=re.compile("Reload the plan")).click()
+    expect(page.locator("#plan-notes")).to_have_value("a colleague's note")

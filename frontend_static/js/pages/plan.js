@@ -23,6 +23,12 @@ function showSaveError(err, editor, name, box) {
   editor.clearErrors();
   name.error.hidden = true;
   name.input.removeAttribute("aria-invalid");
+  if (err.status === 412) {
+    const reload = h("button", { type: "button", class: "secondary" }, "Reload the plan (your changes here are lost)");
+    reload.addEventListener("click", () => window.dispatchEvent(new HashChangeEvent("hashchange")));
+    box.append(message(`${err.message}: someone saved it meanwhile. Reload to see their version, then edit again.`), reload);
+    return;
+  }
   if (err.status !== 422 && err.status !== 409) {
     box.append(message(err.message));
     return;
