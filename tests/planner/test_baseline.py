@@ -29,8 +29,19 @@ def test_the_baseline_card_records_its_recipe_training_time_and_metrics(card):
     assert card["config"]["w_r"] == 0.5
 
 
+#: How far the card's protocol median may move on another CPU. The protocol is deterministic on one machine and
+#: build, but torch picks its vector kernels by CPU (AVX2, AVX-512) and the targets where teeth touch amplify the
+#: last-bit differences: on one machine, switching kernels moved the median between 0.46 and 0.68 mm (the card,
+#: from the training machine, says 0.56).
+CROSS_CPU_TOLERANCE_MM = 0.25
+
+
 def test_the_baseline_reaches_sub_millimetre_median_accuracy_on_the_protocol(card):
     result = run_protocol(Policy.load(BASELINE_POLICY), subject=reference_subject())
+    again = run_protocol(Policy.load(BASELINE_POLICY), subject=reference_subject())
+
     assert result.metrics["median_error_mm"] <= 1.0
-    # the protocol is deterministic: the card's figures reproduce exactly
-    assert result.metrics["median_error_mm"] == pytest.approx(card["metrics"]["median_error_mm"], abs=1e-9)
+    # deterministic here: a second run gives every figure exactly
+    assert again.metrics["per_target"] == result.metrics["per_target"]
+    assert result.metrics["median_error_mm"] == pytest.approx(card["metrics"]["median_error_mm"],
+                                                              abs=CROSS_CPU_TOLERANCE_MM)  # fmt: skip
