@@ -42,7 +42,8 @@ async function route() {
     } catch (err) {
       clear(view, message(err.message || String(err)));
     }
-    view.focus({ preventScroll: true });
+    // keyboard users start at the new page's content, unless the page put the focus somewhere itself
+    if (!view.contains(document.activeElement)) view.focus({ preventScroll: true });
     return;
   }
   clear(view, message(`No such page: #${path}`));

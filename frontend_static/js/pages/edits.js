@@ -1,6 +1,6 @@
 // The edit list of a plan: add, change and remove edits (move an origin/insertion by an offset in mm or to a
 // point, remove muscles, weaken to a percentage), with the API's validation messages shown at the edit they name.
-import { groupedMuscles, muscleLabel } from "../muscles.js";
+import { MUSCLE_NAMES, groupedMuscles, muscleLabel } from "../muscles.js";
 import { clear, h } from "../ui.js";
 
 const TYPES = {
@@ -141,15 +141,29 @@ export function editsEditor(initial = []) {
     list, empty,
     h("div", { class: "toolbar" }, h("label", { for: typeId }, "New edit"), typeSelect, add));
 
-  // Clicking a muscle in the 3D view (if the viewer posts {type: "posselt:muscle", muscle}) fills the muscle
-  // of the last focused edit.
+  // A muscle picked in the 3D view (the viewer posts {type: "posselt:muscle", muscle}) fills the muscle of the
+  // last focused edit, or of a new "move" edit when no edit has a muscle field.
   let lastMuscleSelect = null;
   element.addEventListener("focusin", (e) => { if (e.target.classList.contains("muscle-select")) lastMuscleSelect = e.target; });
-  window.addEventListener("message", (e) => {
-    if (e.origin !== location.origin || !e.data || e.data.type !== "posselt:muscle" || !element.isConnected) return;
-    const select = lastMuscleSelect && lastMuscleSelect.isConnected ? lastMuscleSelect : element.querySelector(".muscle-select");
-    if (select && [...select.options].some((o) => o.value === e.data.muscle)) select.value = e.data.muscle;
-  });
+  const picked = h("p", { class: "muted small", role: "status", id: "picked-muscle" });
+  element.append(picked);
+  const onMessage = (e) => {
+    if (!element.isConnected) return window.removeEventListener("message", onMessage);
+    if (e.origin !== location.origin || !e.data || e.data.type !== "posselt:muscle") return;
+    const muscle = String(e.data.muscle);
+    if (!MUSCLE_NAMES.includes(muscle)) return;
+    let select = lastMuscleSelect && lastMuscleSelect.isConnected ? lastMuscleSelect : element.querySelector(".muscle-select");
+    if (!select) {
+      const row = editRow({ type: "move_attachment", muscle, end: "insertion", offset_mm: [0, 0, 0] }, remove);
+      list.append(row);
+      refresh();
+      select = row.querySelector(".muscle-select");
+    }
+    select.value = muscle;
+    select.focus();
+    picked.textContent = `${muscleLabel(muscle)} chosen in the 3D view.`;
+  };
+  window.addEventListener("message", onMessage);
 
   return {
     element,
