@@ -228,6 +228,11 @@ def test_surgeon_plans_an_edit_retrains_and_compares_with_the_baseline(page, liv
     heatmaps = page.locator("#heatmaps figure.heatmap svg")
     expect(heatmaps).to_have_count(2)
     assert heatmaps.first.locator("rect").count() > 24 * 50  # 24 muscles × the movement sequence's time bins
+    page.select_option("#heatmap-seed-1", label="1")  # the plan's second seed
+    expect(page.locator("#heatmaps figure.heatmap").nth(1)).to_have_attribute(
+        "data-evaluation", str(comparison["plans"][0]["evaluation_ids"][1])
+    )
+    expect(heatmaps.nth(1)).to_contain_text("seed 1")
     artifacts.shot(page, "07-compare")
     assert page.evaluate("document.documentElement.scrollWidth") <= 1280  # fits 1280×800 without sideways scrolling
 

@@ -90,22 +90,36 @@ async function perTargetErrors(sides) {
 }
 
 async function heatmaps(sides, box) {
+  let n = 0;
   for (const side of sides) {
-    const eid = side.evaluation_ids[0];
-    const holder = h("figure", { class: "heatmap", "data-evaluation": eid ?? "" }, h("figcaption", {}, side.label));
+    const holder = h("figure", { class: "heatmap" }, h("figcaption", {}, side.label));
+    const drawing = h("div");
     box.append(holder);
-    if (!eid) {
+    if (!side.evaluation_ids.length) {
       holder.append(message("No results yet.", "info"));
       continue;
     }
-    try {
-      const t = await api.get(`/evaluations/${eid}/trajectories`);
-      holder.append(excitationHeatmap(t.agility, {
-        title: `${side.label}: excitations over the movement sequence (seed ${side.seeds[0]}; 0–1)`,
-      }));
-    } catch (err) {
-      holder.append(message(err.message));
+    const draw = async (k) => {
+      const eid = side.evaluation_ids[k];
+      holder.dataset.evaluation = eid;
+      clear(drawing, message("Loading the trajectories…", "info"));
+      try {
+        const t = await api.get(`/evaluations/${eid}/trajectories`);
+        clear(drawing, excitationHeatmap(t.agility, {
+          title: `${side.label}: excitations over the movement sequence (seed ${side.seeds[k]}; 0–1)`,
+        }));
+      } catch (err) {
+        clear(drawing, message(err.message));
+      }
+    };
+    if (side.evaluation_ids.length > 1) {
+      const id = `heatmap-seed-${n++}`;
+      const seed = h("select", { id }, side.seeds.map((sd, k) => h("option", { value: k }, String(sd))));
+      seed.addEventListener("change", () => draw(Number(seed.value)));
+      holder.append(h("div", { class: "toolbar" }, h("label", { for: id }, "Seed"), seed));
     }
+    holder.append(drawing);
+    await draw(0);
   }
 }
 
