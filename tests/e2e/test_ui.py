@@ -70,7 +70,10 @@ def test_pages_scripts_and_api_refuse_access_without_a_session(live_server):
         assert anon.get("/static/js/app.js").status_code == 401  # the app's code wants a session too
         assert anon.get("/static/js/pages/plan.js").status_code == 401
         assert anon.get("/login").status_code == 200  # the sign-in page and what it loads are public
-        assert anon.get("/static/js/login.js").status_code == 200
+        login_js = anon.get("/static/js/login.js")
+        assert login_js.status_code == 200
+        assert login_js.headers["content-type"].startswith("text/javascript")  # else no module would run
+        assert "script-src 'self'" in anon.get("/login").headers["content-security-policy"]
         assert anon.get("/static/style.css").status_code == 200
         assert anon.get("/static/../app/api/pages.py").status_code == 404  # nothing outside frontend_static
         assert anon.get("/api/v1/subjects").status_code == 401
@@ -353,3 +356,18 @@ def test_a_muscle_picked_in_the_3d_view_fills_the_plan_editor(page, live_server)
     expect(row.get_by_label("Muscle")).to_have_value("lmp")
     page.evaluate("window.postMessage({type: 'posselt:muscle', muscle: 'not-a-muscle'}, location.origin)")
     expect(page.locator(".edit-row")).to_have_count(2)
+
+
+def test_the_envelope_preview_draws_the_plan_over_the_unedited_jaw(page, live_server, artifacts):
+    with live_server.api() as api:
+        subject_id = api.get("/api/v1/subjects", params={"code": "reference"}).json()["items"][0]["id"]
+        plan = api.post("/api/v1/plans", json={"subject_id": subject_id, "name": "as is", "edits": []}).json()
+        envelope = api.get(f"/api/v1/plans/{plan['id']}/envelope").json()  # no edits: the shipped envelope
+    page.goto(f"/#/plans/{plan['id']}")
+    page.click("#preview-envelope")
+    figure = page.locator("#plan-envelope")
+    expect(figure.locator("svg.chart")).to_have_count(3)  # frontal, sagittal, horizontal
+    expect(figure.locator("polygon.hull")).to_have_count(3 * 2)  # the unedited jaw and the plan, in each view
+    expect(figure.locator("circle.endpoint")).to_have_count(3 * 2 * len(envelope["endpoints_mm"]))
+    expect(figure.locator(".legend")).to_contain_text(f"plan as is v1 (hull {envelope['hull_volume_mm3']:.0f} mm³)")
+    artifacts.shot(page, "10-plan-envelope-preview")
