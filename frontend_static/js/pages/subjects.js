@@ -11,18 +11,33 @@ export async function subjectsPage(view) {
   const search = h("input", { id: "subject-search", type: "search", placeholder: "code or notes", autocomplete: "off" });
   const body = h("tbody");
   const count = h("p", { class: "muted", "aria-live": "polite" });
+  const more = data.total > data.items.length; // beyond the first page, the API finds a code only when exact
+  let exact = [];
   const draw = () => {
     const q = search.value.trim().toLowerCase();
-    const rows = data.items.filter((s) => !q || s.code.toLowerCase().includes(q) || (s.notes || "").toLowerCase().includes(q));
+    const local = data.items.filter((s) => !q || s.code.toLowerCase().includes(q) || (s.notes || "").toLowerCase().includes(q));
+    const rows = [...local, ...exact.filter((e) => !local.some((s) => s.id === e.id))];
     clear(body, rows.map((s) => h("tr", {},
       h("td", {}, link(`#/subjects/${s.id}`, s.code)),
       h("td", {}, s.shared ? "shared" : "your team"),
       h("td", {}, s.source),
       h("td", {}, s.notes || ""),
       h("td", {}, when(s.created_at)))));
-    count.textContent = `${rows.length} of ${data.total} subject${data.total === 1 ? "" : "s"}`;
+    count.textContent = `${rows.length} of ${data.total} subject${data.total === 1 ? "" : "s"}`
+      + (more ? ` (searching the first ${data.items.length} by part of the code or notes, the rest by exact code)` : "");
   };
-  search.addEventListener("input", draw);
+  search.addEventListener("input", async () => {
+    exact = [];
+    draw();
+    const code = search.value.trim();
+    if (!more || !code) return;
+    try {
+      exact = (await api.get(`/subjects?code=${encodeURIComponent(code)}`)).items;
+      if (search.value.trim() === code) draw();
+    } catch {
+      /* a code the API refuses (too long) finds nothing */
+    }
+  });
   clear(view,
     h("h1", {}, "Subjects"),
     h("div", { class: "toolbar" }, h("label", { for: "subject-search" }, "Search subjects"), search),
