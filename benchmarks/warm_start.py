@@ -1,6 +1,7 @@
-"""Warm start vs from scratch for a what-if: the right superficial masseter insertion moved 5 mm anterior.
+"""Warm start vs from scratch for a what-if: by default the right superficial masseter insertion moved 5 mm
+anterior (mild); `--plan resection` removes the right masseter (superficial and deep) and medial pterygoid.
 
-Run: .venv/bin/python benchmarks/warm_start.py [--minutes 10] [--seed 0]
+Run: .venv/bin/python benchmarks/warm_start.py [--minutes 10] [--seed 0] [--plan move|resection]
 Both runs use the shipped recipe on one torch thread, one after the other, and are judged by the protocol's
 median final distance (app.planner.protocol) on the edited jaw, evaluated every --eval-every steps. Prints a
 markdown table: time and env steps to median ≤ 5, 2, 1.5 and 1 mm, and the best median reached.
@@ -17,22 +18,28 @@ from app.rl.train import train
 from app.sim.edits import apply_edits, parse_plan
 from app.sim.reference import reference_subject
 
-PLAN = {"edits": [{"type": "move_attachment", "muscle": "rsm", "end": "insertion", "offset_mm": [0, -5, 0]}]}
+PLANS = {
+    "move": {"edits": [{"type": "move_attachment", "muscle": "rsm", "end": "insertion", "offset_mm": [0, -5, 0]}]},
+    "resection": {"edits": [{"type": "remove_muscle", "muscles": ["rsm", "rdm", "rmp"]}]},
+}
 THRESHOLDS_MM = (5.0, 2.0, 1.5, 1.0)
 
 
-def run(label: str, init_from, minutes: float, seed: int, eval_every: int) -> dict:
+def run(label: str, init_from, minutes: float, seed: int, eval_every: int, plan: str) -> dict:
     base = reference_subject()
-    edits = parse_plan(PLAN)
+    edits = parse_plan(PLANS[plan])
     subject = apply_edits(base, edits)
     score = protocol_median_error(subject, base, edits)
     t0 = time.perf_counter()
     reached: dict[float, tuple[float, int]] = {}
     history = []
 
+    start_steps = _initial_policy(init_from).metadata.get("steps", 0) if init_from else 0
+
     def evaluate(policy):
         s = score(policy)
-        elapsed, steps = time.perf_counter() - t0, policy.metadata.get("steps", 0)
+        # steps of this run only (a warm-started brain's metadata counts its earlier training too)
+        elapsed, steps = time.perf_counter() - t0, max(0, policy.metadata.get("steps", 0) - start_steps)
         history.append((elapsed, steps, s))
         for t in THRESHOLDS_MM:
             if s <= t and t not in reached:
@@ -65,10 +72,11 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--eval-every", type=int, default=10_000)
+    ap.add_argument("--plan", choices=sorted(PLANS), default="move")
     args = ap.parse_args()
     rows = [
-        run("warm start from the baseline", BASELINE_POLICY, args.minutes, args.seed, args.eval_every),
-        run("from scratch", None, args.minutes, args.seed, args.eval_every),
+        run("warm start from the baseline", BASELINE_POLICY, args.minutes, args.seed, args.eval_every, args.plan),
+        run("from scratch", None, args.minutes, args.seed, args.eval_every, args.plan),
     ]
     head = " | ".join(f"≤ {t:g} mm" for t in THRESHOLDS_MM)
     print(f"| run | {head} | best median mm |")
