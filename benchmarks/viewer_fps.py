@@ -115,6 +115,8 @@ def measure_websocket(app, base: str, query: str, seconds: float) -> None:
         t0 = time.perf_counter()
         messages = wire.collect(ws, 60, until=lambda m: wire.has_button(m, "play"))
         print(f"scene arrived over the WebSocket: {time.perf_counter() - t0:.2f} s")
+        while not app.state.viewer.started.views():  # listed once built: its play button then answers
+            time.sleep(0.02)
         (view,) = app.state.viewer.started.views()
         wire.click(ws, messages, "play")
         wire.collect(ws, 1.0)  # warm-up
@@ -147,9 +149,12 @@ def measure_browser(app, base: str, query: str, seconds: float) -> None:
         context.request.post("/api/v1/auth/login", data={"username": "bench", "password": PASSWORD})
         page = context.new_page()
         page.goto(f"/viewer/?{query}")
-        page.get_by_role("button", name="play").click(timeout=60_000)
-        time.sleep(1.0)
+        page.get_by_role("button", name="play").wait_for(timeout=60_000)
+        while not [v for v in app.state.viewer.started.views() if id(v) not in known]:
+            time.sleep(0.02)
         (view,) = [v for v in app.state.viewer.started.views() if id(v) not in known]
+        page.get_by_role("button", name="play").click()
+        time.sleep(1.0)
         start_sent, t0 = view.frames_sent, time.perf_counter()
         drawn = page.evaluate(
             """(ms) => new Promise(done => { let n = 0; const t0 = performance.now(); const tick = () => {

@@ -4,6 +4,7 @@ caller sees only what their team may see; everything after it is presentation.""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import gzip
 import io
@@ -30,7 +31,7 @@ MAX_IDS = 4  # plans or evaluations in one view: more is unreadable (and each re
 PLAYBACK_RUNS = ("accuracy", "agility")  # the runs whose every step is stored (ROM keeps final points only)
 #: one colour per overlaid plan / evaluation (RGB 0-255), colour-blind-safe (Okabe-Ito)
 SERIES_COLORS = ((0, 114, 178), (213, 94, 0), (0, 158, 115), (204, 121, 167), (230, 159, 0))
-REFERENCE_HULL_COLOR = (150, 150, 150)
+REFERENCE_HULL_COLOR = (70, 70, 70)
 DISPLAY_MAX_FACES = 12_000  # per bone (the stored reference bones have up to 40 000)
 #: replayed incisor farther than this from the recorded one at any step: the pose is flagged as approximate
 REPLAY_TOLERANCE_MM = 0.05
@@ -92,6 +93,7 @@ class MuscleLines:
     fixed_mm: np.ndarray  # (24, 3)
     jaw_mm: np.ndarray  # (24, 3)
     removed: tuple[bool, ...]  # a removed muscle keeps its slot (DESIGN.md) and is drawn grey
+    force_n: tuple[float, ...] = ()  # maximum isometric force after edits (0 when removed)
 
 
 @dataclass(frozen=True)
@@ -101,6 +103,7 @@ class HullData:
     vertices_mm: np.ndarray | None  # None: the envelope is not computed yet
     faces: np.ndarray | None
     volume_mm3: float | None
+    muscles: MuscleLines | None = None  # a plan's edited muscles (its moved attachments are drawn in its colour)
 
 
 @dataclass(frozen=True)
@@ -166,7 +169,7 @@ def subject_meshes(session: Session, row) -> dict[str, MeshData]:
 
 def muscle_lines(model: SubjectModel) -> MuscleLines:
     by_name = {m.name: m for m in model.muscles}
-    fixed, jaw, removed = [], [], []
+    fixed, jaw, removed, force = [], [], [], []
     for name in MUSCLE_NAMES:
         m = by_name[name]
         if m.insertion_body == "jaw":
@@ -174,7 +177,8 @@ def muscle_lines(model: SubjectModel) -> MuscleLines:
         else:
             fixed.append(m.insertion_mm), jaw.append(m.origin_mm)
         removed.append(m.removed)
-    return MuscleLines(tuple(MUSCLE_NAMES), np.array(fixed, float), np.array(jaw, float), tuple(removed))
+        force.append(m.force_n)
+    return MuscleLines(tuple(MUSCLE_NAMES), np.array(fixed, float), np.array(jaw, float), tuple(removed), tuple(force))
 
 
 def hull_of(envelope: dict | None, label: str, color) -> HullData:
@@ -260,6 +264,7 @@ def load_scene(session: Session, actor: Actor, request: SceneRequest) -> SceneDa
             raise ViewerError(f"plans: plan {plan_id} is a plan on another subject, not subject {row.id}")
         _, edited, _ = planner_plans.edited_model(session, actor, plan)
         hull = hull_of(results.envelope_for_model(session, edited), f"plan {plan.id}: {plan.name}", _color(i))
+        hull = dataclasses.replace(hull, muscles=muscle_lines(edited))
         if hull.vertices_mm is None:
             scene.notes.append(f"plan {plan.id}'s envelope is not computed yet (POST /api/v1/plans/{plan.id}/envelope)")
         scene.hulls.append(hull)

@@ -10,6 +10,8 @@ a local process dialling viser's port directly — is shown nothing and closed.
 from __future__ import annotations
 
 import asyncio
+import html
+import json
 import logging
 import secrets
 import threading
@@ -47,6 +49,25 @@ def _gradient_css() -> str:
     return f"linear-gradient(to right, {stops})"
 
 
+def esc(text: str) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def _pick_button(muscle: str, label: str) -> str:
+    """A button that posts {type: "posselt:muscle", muscle} to the page embedding the viewer (same origin only)."""
+    script = esc(f"parent.postMessage({{type: 'posselt:muscle', muscle: {json.dumps(muscle)}}}, location.origin)")
+    return f'<button type="button" style="font:11px monospace" onclick="{script}">{esc(label)}</button>'
+
+
+def _z_to(direction: np.ndarray) -> tuple[float, float, float, float]:
+    """The rotation (wxyz) taking +z onto `direction` (viser's cylinders stand along their local z)."""
+    d = np.asarray(direction, float) / max(float(np.linalg.norm(direction)), 1e-12)
+    if d[2] < -1 + 1e-9:
+        return (0.0, 1.0, 0.0, 0.0)
+    q = np.array([1.0 + d[2], -d[1], d[0], 0.0])
+    return tuple(q / np.linalg.norm(q))
+
+
 def _rotate(wxyz: np.ndarray, points: np.ndarray) -> np.ndarray:
     w, x, y, z = wxyz
     r = np.array(
@@ -73,18 +94,27 @@ def muscle_colors(muscles: MuscleLines, excitations: np.ndarray) -> np.ndarray:
     return np.repeat(rgb[:, None, :], 2, axis=1)
 
 
-def excitation_bars_html(names, excitations: np.ndarray, forces_n: np.ndarray | None = None) -> str:
-    """The current excitation of every muscle as horizontal bars (one HTML block: one message per frame)."""
+def excitation_bars_html(names, excitations: list[np.ndarray], forces_n: list[np.ndarray], series_colors) -> str:
+    """The current excitation of every muscle as horizontal bars, one per evaluation shown (its colour on the
+    left edge), with the tension in N; one HTML block, so one message per frame."""
     rows = []
-    for k, (name, e) in enumerate(zip(names, excitations, strict=True)):
-        r, g, b = excitation_rgb(np.array([e]))[0]
-        force = f" {forces_n[k]:.0f} N" if forces_n is not None else ""
+    for k, name in enumerate(names):
+        bars, values = [], []
+        for e_all, f_all, (r0, g0, b0) in zip(excitations, forces_n, series_colors, strict=True):
+            e = float(e_all[k])
+            r, g, b = excitation_rgb(np.array([e]))[0]
+            height = 9 if len(excitations) == 1 else 5
+            bars.append(
+                f'<span style="display:block;background:#eee;height:{height}px;border-left:3px solid '
+                f'rgb({r0},{g0},{b0})"><span style="display:block;height:{height}px;width:{100 * e:.1f}%;'
+                f'background:rgb({r},{g},{b})"></span></span>'
+            )
+            values.append(f"{e:.2f} {max(0.0, float(f_all[k])):.0f} N")
         rows.append(
-            f'<div style="display:flex;align-items:center;gap:4px;font:11px monospace;height:13px">'
-            f'<span style="width:30px">{name}</span>'
-            f'<span style="flex:1;background:#eee;height:9px"><span style="display:block;height:9px;'
-            f'width:{100 * float(e):.1f}%;background:rgb({r},{g},{b})"></span></span>'
-            f'<span style="width:62px;text-align:right">{float(e):.2f}{force}</span></div>'
+            f'<div style="display:flex;align-items:center;gap:4px;font:11px monospace;margin:1px 0">'
+            f'<span style="width:30px">{esc(name)}</span><span style="flex:1">{"".join(bars)}</span>'
+            f'<span style="min-width:{76 * len(values)}px;text-align:right;white-space:nowrap">'
+            f"{' / '.join(values)}</span></div>"
         )
     return "".join(rows)
 
@@ -109,22 +139,24 @@ class ClientView:
         client, scene = self.client, self.scene
         client.scene.set_up_direction("+z")
         client.camera.near, client.camera.far = 1.0, 5000.0
-        centre = np.mean([m.vertices_mm.mean(axis=0) for m in scene.meshes.values()], axis=0) if scene.meshes else 0
-        # in front of the face (−y is anterior), a little to the left and above; look_at after position (viser
-        # moves look_at along with a new position)
-        client.camera.position = tuple(np.asarray(centre, float) + np.array([105.0, -235.0, 70.0]))
-        client.camera.look_at = tuple(np.asarray(centre, float) + 0.0)
-        # software WebGL (most surgeons' browsers in a VM, and this box) spends its frame on shadow maps and
-        # image-based lighting: a key light and an ambient one draw the bones as clearly at a fraction of the cost
+        n_side_by_side = len(next(iter(scene.playbacks.values()))) if scene.playbacks else 1
+        self.frame_camera(n_side_by_side)
+        # a browser without a GPU (software WebGL, as on this box) spends its frame on shadow maps and image-based
+        # lighting: three directional lights and an ambient one draw the bones as clearly at a fraction of the cost
         client.scene.configure_default_lights(enabled=CAST_SHADOWS_OR_DEFAULT_LIGHTS, cast_shadow=False)
         client.scene.configure_environment_map(hdri=ENVIRONMENT_MAP)
-        client.scene.add_light_ambient("/light/ambient", intensity=0.6)
-        client.scene.add_light_directional("/light/key", intensity=1.6, wxyz=(0.92, -0.38, 0.0, 0.0))
+        client.scene.add_light_ambient("/light/ambient", intensity=0.7)
+        # three.js directional lights shine from their position towards the origin: key front-left-above,
+        # fill front-right, rim from behind
+        for name, position, intensity in (("key", (300.0, -500.0, 400.0), 2.2), ("fill", (-400.0, -300.0, 0.0), 0.9),
+                                          ("rim", (0.0, 500.0, 300.0), 0.6)):  # fmt: skip
+            client.scene.add_light_directional(f"/light/{name}", intensity=intensity, position=position)
 
         gui = client.gui
-        gui.add_markdown(f"**{scene.title}**")
+        # every label may hold user text (plan names): escaped, since viser's HTML element is innerHTML
+        gui.add_html(f'<div style="font:bold 13px sans-serif">{esc(scene.title)}</div>')
         for note in scene.notes:
-            gui.add_markdown(f"⚠ {note}")
+            gui.add_html(f'<div style="font:12px sans-serif;color:#a40">⚠ {esc(note)}</div>')
         gui.add_html(
             '<div style="font:12px sans-serif">muscle excitation<div style="height:10px;margin:2px 0;'
             f'background:{_gradient_css()}"></div><div style="display:flex;justify-content:space-between">'
@@ -135,9 +167,22 @@ class ClientView:
         if scene.playbacks:
             self._build_playback()
         else:
-            self._add_subject("/subject", scene.meshes, scene.muscles)
+            nodes = self._add_subject("/subject", scene.meshes, scene.muscles)
+            nodes["muscles"].visible = False  # drawn as clickable cylinders instead
+            self._build_muscle_picker()
             self._build_hulls()
         opacity.on_update(lambda _e: [setattr(bone, "opacity", float(opacity.value)) for bone in self.bones])
+
+    def frame_camera(self, n_side_by_side: int = 1) -> None:
+        """Look at the bones (all of them, side by side) from in front of the face (−y is anterior), a little to
+        the subject's left and above."""
+        meshes = self.scene.meshes.values()
+        centre = np.mean([m.vertices_mm.mean(axis=0) for m in meshes], axis=0) if meshes else np.zeros(3)
+        centre = centre + np.array([SIDE_BY_SIDE_OFFSET_MM * (n_side_by_side - 1) / 2, 0.0, 0.0])
+        distance = 1.0 + 0.7 * (n_side_by_side - 1)
+        # viser moves look_at along with a new position: set the position first
+        self.client.camera.position = tuple(centre + distance * np.array([105.0, -235.0, 70.0]))
+        self.client.camera.look_at = tuple(centre)
 
     def _add_subject(self, root: str, meshes: dict[str, MeshData], muscles: MuscleLines, jaw_color=None) -> dict:
         """Bones under `root` (the jaw under `root/jaw`, which a pose moves) and the muscle lines."""
@@ -171,16 +216,68 @@ class ClientView:
                 r, g, b = hull.color
                 swatch = f'<span style="display:inline-block;width:12px;height:12px;background:rgb({r},{g},{b})">'
                 if hull.vertices_mm is None:
-                    gui.add_html(f"<div style='font:12px sans-serif'>{swatch}</span> {hull.label}: not computed</div>")
+                    gui.add_html(
+                        f"<div style='font:12px sans-serif'>{swatch}</span> {esc(hull.label)}: not computed</div>"
+                    )
                     continue
                 node = self.client.scene.add_mesh_simple(
                     f"/hulls/{i}", hull.vertices_mm, hull.faces, color=hull.color, opacity=0.35, side="double"
                 )
-                gui.add_html(
-                    f"<div style='font:12px sans-serif'>{swatch}</span> {hull.label} · {hull.volume_mm3:.0f} mm³</div>"
-                )
+                label = f"{esc(hull.label)} · {hull.volume_mm3:.0f} mm³"
+                gui.add_html(f"<div style='font:12px sans-serif'>{swatch}</span> {label}</div>")
+                nodes = [node, *self._moved_muscles(i, hull)]
                 toggle = gui.add_checkbox(f"show {hull.label[:40]}", initial_value=True)
-                toggle.on_update(lambda _e, node=node, toggle=toggle: setattr(node, "visible", toggle.value))
+                toggle.on_update(lambda _e, nodes=nodes, t=toggle: [setattr(n, "visible", t.value) for n in nodes])
+
+    def _moved_muscles(self, i: int, hull) -> list:
+        """A plan's muscles whose attachments its edits moved, as thin cylinders in the plan's colour."""
+        if hull.muscles is None:
+            return []
+        base, plan = self.scene.muscles, hull.muscles
+        moved = (np.abs(plan.fixed_mm - base.fixed_mm) > 1e-6).any(axis=1) | (
+            np.abs(plan.jaw_mm - base.jaw_mm) > 1e-6
+        ).any(axis=1)
+        return [
+            self._muscle_cylinder(f"/plans/{i}/{name}", plan.fixed_mm[k], plan.jaw_mm[k], hull.color, 0.7)
+            for k, name in enumerate(plan.names)
+            if moved[k]
+        ]
+
+    def _muscle_cylinder(self, name: str, a, b, color, radius_mm: float):
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        length = float(np.linalg.norm(b - a))
+        return self.client.scene.add_cylinder(
+            name, radius=radius_mm, height=max(length, 1e-3), color=color, radial_segments=8,
+            wxyz=_z_to(b - a), position=(a + b) / 2, cast_shadow=False, receive_shadow=False,
+        )  # fmt: skip
+
+    def _build_muscle_picker(self) -> None:
+        """The subject view draws each muscle as a cylinder one can click: its figures appear in the panel with a
+        button that tells the embedding page (the plan editor) which muscle was picked."""
+        muscles, gui = self.scene.muscles, self.client.gui
+        colors = excitation_rgb(np.zeros(len(muscles.names)))
+        with gui.add_folder("muscles"):
+            self.picked = gui.add_html('<div style="font:12px sans-serif">click a muscle to see it here</div>')
+            gui.add_html(
+                '<div style="display:flex;flex-wrap:wrap;gap:2px">'
+                + "".join(_pick_button(name, name) for name in muscles.names)
+                + "</div>"
+            )
+        for k, name in enumerate(muscles.names):
+            color = (110, 110, 110) if muscles.removed[k] else tuple(int(c) for c in colors[k])
+            node = self._muscle_cylinder(f"/subject/muscle/{name}", muscles.fixed_mm[k], muscles.jaw_mm[k], color, 1.2)
+            node.on_click(lambda _e, k=k: self.pick(k))
+
+    def pick(self, k: int) -> None:
+        m = self.scene.muscles
+        name = m.names[k]
+        f, j = (", ".join(f"{v:.1f}" for v in p) for p in (m.fixed_mm[k], m.jaw_mm[k]))
+        force = f"{m.force_n[k]:.0f} N" if m.force_n else ""
+        self.picked.content = (
+            f'<div style="font:12px sans-serif"><b>{esc(name)}</b>{" (removed)" if m.removed[k] else ""} · max '
+            f"{force}<br>fixed end ({f}) mm<br>jaw end ({j}) mm<br>"
+            f"{_pick_button(name, f'use {name} in the plan')}</div>"
+        )
 
     def _build_playback(self) -> None:
         scene, gui = self.scene, self.client.gui
@@ -202,7 +299,7 @@ class ClientView:
                 r, g, b = p.color
                 gui.add_html(
                     f'<div style="font:12px sans-serif"><span style="display:inline-block;width:12px;height:12px;'
-                    f'background:rgb({r},{g},{b})"></span> {p.label}</div>'
+                    f'background:rgb({r},{g},{b})"></span> {esc(p.label)}</div>'
                 )
             self.run_dropdown = gui.add_dropdown("run", tuple(scene.playbacks), initial_value=self.run_name)
             self.play_button = gui.add_button("play", icon=viser.Icon.PLAYER_PLAY)
@@ -211,7 +308,7 @@ class ClientView:
             if n_series > 1:
                 self.layout = gui.add_dropdown("layout", ("side by side", "overlaid"), initial_value="side by side")
                 self.layout.on_update(lambda _e: self._apply_layout())
-        self.bars_folder = gui.add_folder("excitations" if n_series == 1 else "excitations (first evaluation)")
+        self.bars_folder = gui.add_folder("excitation and tension")
         with self.bars_folder:
             self.bars = gui.add_html("")
         self.play_button.on_click(lambda _e: self.toggle())
@@ -237,6 +334,8 @@ class ClientView:
 
     def _apply_layout(self) -> None:
         side_by_side = len(self.series) > 1 and self.layout.value == "side by side"
+        if len(self.series) > 1:
+            self.frame_camera(len(self.series) if side_by_side else 1)
         for i, s in enumerate(self.series):
             s["root"].position = (SIDE_BY_SIDE_OFFSET_MM * i if side_by_side else 0.0, 0.0, 0.0)
             if i > 0:  # overlaid: one skull and hyoid are enough; the jaws keep their tints
@@ -255,9 +354,13 @@ class ClientView:
                 s["muscles"].points = muscle_segments(p.muscles, p.jaw_position_mm[k], p.jaw_wxyz[k])
                 s["muscles"].colors = muscle_colors(p.muscles, p.excitations[k])
                 s["incisor"].position = p.incisor_mm[k]
-            first = playbacks[0]
-            k = min(int(time_s / first.step_s), first.n_steps - 1)
-            self.bars.content = excitation_bars_html(first.muscles.names, first.excitations[k], first.forces_n[k])
+            steps = [min(int(time_s / p.step_s), p.n_steps - 1) for p in playbacks]
+            self.bars.content = excitation_bars_html(
+                playbacks[0].muscles.names,
+                [p.excitations[k] for p, k in zip(playbacks, steps, strict=True)],
+                [p.forces_n[k] for p, k in zip(playbacks, steps, strict=True)],
+                [p.color for p in playbacks],
+            )
         self.frames_sent += 1
 
     def toggle(self) -> None:

@@ -4,6 +4,7 @@ shows, two evaluations in sync, and the pieces the scene is drawn from (colour m
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ from app.store.models import Evaluation
 from app.viewer.scene import SceneRequest, ViewerError, hull_of, parse_query, replay_pose
 from app.viewer.server import EXCITATION_STOPS, SIDE_BY_SIDE_OFFSET_MM, _rotate, excitation_rgb
 from tests.viewer import wire
-from tests.viewer.test_scene import SCENE_WAIT_S, _open
+from tests.viewer.test_scene import SCENE_WAIT_S, Tab
 
 
 def _stored_run(live, evaluation_id: int, run: str = "accuracy") -> Run:
@@ -41,10 +42,8 @@ def test_replayed_jaw_pose_puts_the_incisor_where_the_protocol_recorded_it(live)
 def test_two_evaluations_play_in_sync_side_by_side_or_overlaid(live):
     alice = live.signed_in("alice")
     ids = live.evaluation_ids[:2]
-    known = {id(v) for v in live.viewer.views()}
-    with _open(live, alice, "evaluations=" + ",".join(map(str, ids))) as ws:
-        wire.collect(ws, SCENE_WAIT_S, until=lambda m: wire.has_button(m, "play"))
-        (view,) = [v for v in live.viewer.views() if id(v) not in known]
+    with Tab(live, alice, "evaluations=" + ",".join(map(str, ids))) as tab:
+        view = tab.view
         first, second = view.scene.playbacks["accuracy"]
         t = 3.456  # s: step 345 of both runs
         view.show(t)
@@ -54,8 +53,9 @@ def test_two_evaluations_play_in_sync_side_by_side_or_overlaid(live):
             assert np.allclose(series["jaw"].wxyz, playback.jaw_wxyz[k])
             assert np.allclose(series["incisor"].position, playback.incisor_mm[k])
         assert not np.allclose(first.incisor_mm[k], second.incisor_mm[k])  # two different recordings
-        # the bars show the first evaluation's excitations at that step, with tensions in N
-        assert f"{first.excitations[k][0]:.2f} {first.forces_n[k][0]:.0f} N" in view.bars.content
+        # the bars show both evaluations' excitations at that step, with tensions in N
+        both = " / ".join(f"{p.excitations[k][0]:.2f} {max(0.0, p.forces_n[k][0]):.0f} N" for p in (first, second))
+        assert both in view.bars.content
 
         assert view.layout.value == "side by side"
         assert np.allclose(view.series[1]["root"].position, (SIDE_BY_SIDE_OFFSET_MM, 0, 0))
@@ -66,16 +66,18 @@ def test_two_evaluations_play_in_sync_side_by_side_or_overlaid(live):
 
 def test_playback_runs_to_the_end_of_the_recording_and_stops(live):
     alice = live.signed_in("alice")
-    known = {id(v) for v in live.viewer.views()}
-    with _open(live, alice, f"evaluations={live.evaluation_ids[0]}") as ws:
-        messages = wire.collect(ws, SCENE_WAIT_S, until=lambda m: wire.has_button(m, "play"))
-        (view,) = [v for v in live.viewer.views() if id(v) not in known]
+    with Tab(live, alice, f"evaluations={live.evaluation_ids[0]}") as tab:
+        ws, messages, view = tab.ws, tab.messages, tab.view
         view.run_dropdown.value = "agility"
         end_s = view.scene.playbacks["agility"][0].duration_s
         view.speed_slider.value = 4.0
         view.time_s = end_s - 0.5  # the last half second, at 4×
+        frames_before = view.frames_sent
         wire.click(ws, messages, "play")
-        wire.collect(ws, SCENE_WAIT_S, until=lambda _m: not view.playing)
+        deadline = time.monotonic() + SCENE_WAIT_S
+        while (view.frames_sent == frames_before or view.playing) and time.monotonic() < deadline:
+            time.sleep(0.02)  # the click travels to the server, then the last half second plays at 4×
+        assert view.frames_sent > frames_before, "play was never pressed"
         assert not view.playing and view.time_s == pytest.approx(end_s)
         last = view.scene.playbacks["agility"][0]
         assert np.allclose(view.series[0]["incisor"].position, last.incisor_mm[-1])

@@ -9,6 +9,7 @@ import time
 import numpy as np
 
 from app.planner import plans as planner_plans
+from app.sim.anatomy import MUSCLE_NAMES
 from app.sim.envelope import _shipped_reference_path
 from app.store import results
 from app.store.db import session_scope
@@ -29,6 +30,32 @@ def _open(live, client, query: str):
     return ws
 
 
+class Tab:
+    """One viewer tab: its WebSocket, its view on the server, and every message of its scene."""
+
+    def __init__(self, live, client, query: str):
+        known = {id(v) for v in live.viewer.views()} if live.viewer is not None else set()
+        self.ws = _open(live, client, query)
+        deadline = time.monotonic() + SCENE_WAIT_S
+        while True:  # the server lists a view once its scene is built (all of it queued for this tab)
+            new = [v for v in live.viewer.views() if id(v) not in known]
+            if new:
+                (self.view,) = new
+                break
+            assert time.monotonic() < deadline, "the viewer never built a scene for this tab"
+            time.sleep(0.02)
+        # a marker queued after the whole scene arrives after it (one tab's messages keep their order)
+        self.view.client.scene.add_frame("/test-sync", show_axes=False)
+        self.messages = wire.collect(self.ws, SCENE_WAIT_S, until=lambda m: "/test-sync" in wire.names(m))
+        assert "/test-sync" in wire.names(self.messages), "the scene did not arrive"
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.ws.close()
+
+
 def _wait_for_count(live, expected: int) -> int:
     deadline = time.monotonic() + SCENE_WAIT_S
     while live.viewer.client_count() != expected and time.monotonic() < deadline:
@@ -40,23 +67,35 @@ def test_signed_in_client_receives_its_subject_scene_and_is_counted_while_connec
     alice = live.signed_in("alice")
     alice.get("/viewer/?subject=1")  # viser is running
     before = live.viewer.client_count()
-    with _open(live, alice, "subject=1") as ws:
-        messages = wire.collect(ws, SCENE_WAIT_S, until=lambda m: "/hulls/0" in wire.names(m))
+    with Tab(live, alice, "subject=1") as tab:
+        messages = tab.messages
         assert _wait_for_count(live, before + 1) == before + 1
         meshes = wire.names(messages, "MeshMessage")
         assert {"/subject/skull", "/subject/jaw/mesh", "/subject/hyoid", "/hulls/0"} <= meshes
-        assert "/subject/muscles" in wire.names(messages, "LineSegmentsMessage")
-        html = " ".join(m["props"].get("content", "") for m in messages if m["type"] == "GuiHtmlMessage")
+        cylinders = wire.names(messages, "CylinderMessage")
+        assert {f"/subject/muscle/{name}" for name in MUSCLE_NAMES} == cylinders  # the 24, each clickable
+        html = wire.gui_contents(messages)
         assert "muscle excitation" in html and "reference envelope · 5285 mm³" in html
     assert _wait_for_count(live, before) == before
+
+
+def test_clicking_a_muscle_shows_its_figures_with_a_button_telling_the_plan_editor_which(live):
+    alice = live.signed_in("alice")
+    with Tab(live, alice, "subject=1") as tab:
+        assert "posselt:muscle" in wire.gui_contents(tab.messages)  # the list of all 24, one click each
+        wire.click_node(tab.ws, tab.messages, "/subject/muscle/rsm")
+        shown = wire.collect(tab.ws, SCENE_WAIT_S, until=lambda m: "<b>rsm</b>" in wire.gui_contents(m))
+    panel = wire.gui_contents(shown)
+    assert "<b>rsm</b>" in panel and " N<br>" in panel
+    assert "parent.postMessage({type: &#x27;posselt:muscle&#x27;, muscle: &quot;rsm&quot;}, location.origin)" in panel
 
 
 def test_plans_view_overlays_each_computed_plan_hull_in_its_own_colour_and_says_which_are_missing(live):
     alice = live.signed_in("alice")
     with live.api_client("alice") as api:
-        computed = api.post("/api/v1/plans", json={"subject_id": 1, "name": "smaller", "edits": [
-            {"type": "scale_strength", "muscle": "rad", "factor": 0.5}]}).json()  # fmt: skip
-        missing = api.post("/api/v1/plans", json={"subject_id": 1, "name": "not yet", "edits": [
+        move = {"type": "move_attachment", "muscle": "rsm", "end": "insertion", "offset_mm": [0, -5, 0]}
+        computed = api.post("/api/v1/plans", json={"subject_id": 1, "name": "smaller", "edits": [move]}).json()
+        missing = api.post("/api/v1/plans", json={"subject_id": 1, "name": "<img src=x onerror=alert(1)>", "edits": [
             {"type": "scale_strength", "muscle": "lad", "factor": 0.5}]}).json()  # fmt: skip
     # the computed plan's envelope: the reference's shrunk towards ICP, stored as an envelope job would
     shipped = json.loads(_shipped_reference_path().read_text())
@@ -68,19 +107,20 @@ def test_plans_view_overlays_each_computed_plan_hull_in_its_own_colour_and_says_
         shrunk = {**shipped, "model_hash": edited.model_hash(), "endpoints_mm": endpoints, "boundary_mm": boundary}
         results.store_envelope(session, BOOTSTRAP, shrunk)
 
-    with _open(live, alice, f"subject=1&plans={computed['id']},{missing['id']}") as ws:
-        messages = wire.collect(ws, SCENE_WAIT_S, until=lambda m: "/hulls/1" in wire.names(m))
+    with Tab(live, alice, f"subject=1&plans={computed['id']},{missing['id']}") as tab:
+        messages = tab.messages
     hulls = {m["name"]: m for m in messages if m["type"] == "MeshMessage" and m["name"].startswith("/hulls/")}
     assert set(hulls) == {"/hulls/0", "/hulls/1"}  # the missing plan's hull is not drawn
     assert hulls["/hulls/0"]["props"]["color"] != hulls["/hulls/1"]["props"]["color"]
     assert all(0 < h["props"]["opacity"] < 1 for h in hulls.values())
-    text = " ".join(
-        m["props"].get("content", "") for m in messages if m["type"] in ("GuiHtmlMessage", "GuiMarkdownMessage")
-    )
+    text = wire.gui_contents(messages)
     expected_volume = hull_of(shrunk, "", (0, 0, 0)).volume_mm3  # 0.8³ of the reference's
     assert abs(expected_volume / 5285.15 - 0.512) < 0.001
     assert f"plan {computed['id']}: smaller · {expected_volume:.0f} mm³" in text
-    assert f"plan {missing['id']}: not yet: not computed" in text
+    assert f"plan {missing['id']}: &lt;img src=x onerror=alert(1)&gt;: not computed" in text
+    assert "<img" not in text  # a plan's name is text, never markup in the viewer's panel
+    # the computed plan's moved insertion, in its hull's colour; the unmoved muscles are not repeated
+    assert wire.names(messages, "CylinderMessage") - {f"/subject/muscle/{n}" for n in MUSCLE_NAMES} == {"/plans/1/rsm"}
     toggles = [m["props"]["label"] for m in messages if m["type"] == "GuiCheckboxMessage"]
     assert len(toggles) == 2  # one show/hide per drawn hull
 
@@ -88,9 +128,9 @@ def test_plans_view_overlays_each_computed_plan_hull_in_its_own_colour_and_says_
 def test_two_tabs_get_independent_scenes_and_playing_one_never_moves_the_other(live):
     alice = live.signed_in("alice")
     evaluation_id = live.evaluation_ids[0]
-    with _open(live, alice, "subject=1") as subject_ws, _open(live, alice, f"evaluations={evaluation_id}") as eval_ws:
-        subject_msgs = wire.collect(subject_ws, SCENE_WAIT_S, until=lambda m: "/hulls/0" in wire.names(m))
-        eval_msgs = wire.collect(eval_ws, SCENE_WAIT_S, until=lambda m: wire.has_button(m, "play"))
+    with Tab(live, alice, "subject=1") as subject_tab, Tab(live, alice, f"evaluations={evaluation_id}") as eval_tab:
+        subject_ws, subject_msgs = subject_tab.ws, subject_tab.messages
+        eval_ws, eval_msgs = eval_tab.ws, eval_tab.messages
         assert not any(n.startswith("/eval") for n in wire.names(subject_msgs))
         assert not any(n.startswith(("/subject", "/hulls")) for n in wire.names(eval_msgs))
 

@@ -80,3 +80,20 @@ def click(ws, messages: list[dict], label: str) -> None:
 
 def positions(messages: list[dict], name: str) -> list[tuple[float, ...]]:
     return [tuple(m["position"]) for m in messages if m["type"] == "SetPositionMessage" and m["name"] == name]
+
+
+def click_node(ws, messages: list[dict], name: str) -> None:
+    """Click the scene node `name`, as viser's client does (echoing the owner of the variant it drew)."""
+    created = [m for m in messages if m.get("name") == name and "owner" in m]
+    assert created, f"no scene node {name!r} among the messages"
+    ws.send(msgspec.msgpack.encode({
+        "type": "SceneNodeClickMessage", "name": name, "instance_index": None, "ray_origin": [0.0, -300.0, 0.0],
+        "ray_direction": [0.0, 1.0, 0.0], "screen_pos": [0.5, 0.5], "modifier": None, "owner": created[-1]["owner"],
+    }))  # fmt: skip
+
+
+def gui_contents(messages: list[dict]) -> str:
+    """All text the panel was sent: HTML and markdown elements as created, and their later updates."""
+    parts = [m["props"].get("content", "") for m in messages if m["type"] in ("GuiHtmlMessage", "GuiMarkdownMessage")]
+    parts += [str(m["updates"].get("content", "")) for m in messages if m["type"] == "GuiUpdateMessage"]
+    return " ".join(parts)
