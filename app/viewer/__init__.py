@@ -13,7 +13,7 @@ URL contract (what the UI embeds as iframes; ids are the API's):
     /viewer/?evaluations=<id>,<id>                     playback of stored evaluations: side by side (default)
                                                        or overlaid, in sync, one timeline
 
-At most 4 plans or evaluations. The caller sees only what their team may see: a subject, plan or evaluation
+At most 6 plans or evaluations. The caller sees only what their team may see: a subject, plan or evaluation
 of another team is 404, a malformed query 422, no sign-in 401. A plan must be a plan on the subject named.
 
 How the scene reaches the right tab: viser's client opens its WebSocket at the page URL without the query, so

@@ -27,10 +27,10 @@ from app.store import files, results, subjects
 from app.store.audit import Actor
 from app.store.errors import NotFound
 
-MAX_IDS = 4  # plans or evaluations in one view: more is unreadable (and each replay costs ~1 s)
+MAX_IDS = 6  # plans or evaluations in one view (a comparison: baseline + 5 plans); each replay costs ~0.5 s
 PLAYBACK_RUNS = ("accuracy", "agility")  # the runs whose every step is stored (ROM keeps final points only)
 #: one colour per overlaid plan / evaluation (RGB 0-255), colour-blind-safe (Okabe-Ito)
-SERIES_COLORS = ((0, 114, 178), (213, 94, 0), (0, 158, 115), (204, 121, 167), (230, 159, 0))
+SERIES_COLORS = ((0, 114, 178), (213, 94, 0), (0, 158, 115), (204, 121, 167), (230, 159, 0), (86, 180, 233))
 REFERENCE_HULL_COLOR = (70, 70, 70)
 DISPLAY_MAX_FACES = 12_000  # per bone (the stored reference bones have up to 40 000)
 #: replayed incisor farther than this from the recorded one at any step: the pose is flagged as approximate

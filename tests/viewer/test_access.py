@@ -67,7 +67,7 @@ def test_viewer_shows_an_evaluation_only_to_its_team(live):
 def test_viewer_rejects_a_query_it_cannot_show_naming_the_parameter(live):
     alice = live.signed_in("alice")
     for query, field in (("", "subject"), ("subject=abc", "subject"), ("subject=1&evaluations=1", "evaluations"),
-                         ("subject=1&plans=1,x", "plans"), ("evaluations=1,2,3,4,5", "evaluations")):  # fmt: skip
+                         ("subject=1&plans=1,x", "plans"), ("evaluations=1,2,3,4,5,6,7", "evaluations")):  # fmt: skip
         reply = alice.get(f"/viewer/?{query}")
         assert reply.status_code == 422, (query, reply.status_code)
         assert field in reply.text, (query, reply.text)
