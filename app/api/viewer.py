@@ -36,6 +36,7 @@ from app.viewer.server import ViewerServer
 router = APIRouter(include_in_schema=False)
 log = logging.getLogger("posselt.viewer")
 
+SESSION_RECHECK_S = 30.0  # an open viewer is closed within this of its session ending (sign-out, expiry)
 TICKET_TTL_S = 8 * 3600.0  # a viewer tab reconnects with its ticket (viser reconnects on every drop)
 MAX_TICKETS = 2000
 #: framing: the subject, plan and compare pages embed the viewer in an iframe of the same origin
@@ -60,6 +61,7 @@ class ViewerState:
         self._lock = threading.Lock()
         self._server: ViewerServer | None = None
         self.tickets: dict[str, Ticket] = {}
+        self.recheck_s = SESSION_RECHECK_S
 
     def server(self) -> ViewerServer:
         with self._lock:
@@ -249,15 +251,28 @@ async def viewer_socket(websocket: WebSocket, ticket: str):
             else:
                 await websocket.send_text(data)
 
-    tasks = [asyncio.create_task(client_to_upstream()), asyncio.create_task(upstream_to_client())]
+    async def session_still_valid():
+        state = state_of(websocket.app)
+        while True:
+            await asyncio.sleep(state.recheck_s)
+            try:
+                await asyncio.to_thread(_check_credential, websocket.app.state.engine, credential)
+            except (AuthError, Forbidden):
+                log.info("viewer: closing a viewer whose session ended")
+                return
+
+    tasks = [asyncio.create_task(t()) for t in (client_to_upstream, upstream_to_client, session_still_valid)]
+    close_code = 1000
     try:
-        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        if tasks[2] in done:
+            close_code = 4401  # signed out: the viewer's client shows it is disconnected
     finally:
         for task in tasks:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
         await upstream.close()
         try:
-            await websocket.close()
+            await websocket.close(code=close_code)
         except (RuntimeError, WebSocketDisconnect):
             pass

@@ -91,3 +91,22 @@ def test_viser_port_shows_nothing_to_a_connection_the_proxy_did_not_register(liv
                 messages.extend(wire.decode(ws.recv(timeout=20)))
     assert not wire.names(messages, "MeshMessage"), "a connection without a key was sent the bones"
     assert live.viewer.client_count() == before
+
+
+def test_an_open_viewer_is_closed_once_its_session_ends(live):
+    alice = live.signed_in("alice")
+    ticket = _ticket(alice, "subject=1")
+    state = live.app.state.viewer
+    state.recheck_s = 0.2  # the proxy's check of the session, normally every 30 s
+    try:
+        with wire.connect(_ws_url(live, ticket), cookie=alice.cookies["posselt_session"]) as ws:
+            ws.send(wire.camera_message())
+            wire.collect(ws, 30, until=lambda m: "/hulls/0" in wire.names(m))
+            csrf = alice.get("/api/v1/auth/me").json()["csrf_token"]
+            assert alice.post("/api/v1/auth/logout", headers={"X-CSRF-Token": csrf}).status_code == 204
+            with pytest.raises(websockets.exceptions.ConnectionClosed) as closed:
+                while True:
+                    ws.recv(timeout=30)
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == 4401
+    finally:
+        state.recheck_s = 30.0
