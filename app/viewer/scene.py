@@ -139,6 +139,7 @@ class SceneData:
     muscles: MuscleLines
     hulls: list[HullData] = field(default_factory=list)
     playbacks: dict[str, list[Playback]] = field(default_factory=dict)  # run name -> one per evaluation
+    series_hulls: list[HullData] = field(default_factory=list)  # per evaluation: its jaw's envelope
     notes: list[str] = field(default_factory=list)
 
 
@@ -298,6 +299,8 @@ def _evaluation_scene(session: Session, actor: Actor, evaluation_ids: tuple[int,
                 meshes=subject_meshes(session, row),
                 muscles=muscle_lines(base),
             )
+        envelope = results.envelope_for_model(session, model)
+        scene.series_hulls.append(hull_of(envelope, f"envelope of evaluation {evaluation.id}", _color(i)))
         e0 = (evaluation.metrics.get("env_kwargs") or {}).get("initial_excitation")
         e0 = tuple(float(v) for v in e0) if e0 is not None else None
         for run_name in PLAYBACK_RUNS:

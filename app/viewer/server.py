@@ -292,6 +292,11 @@ class ClientView:
                 f"{root}/trace", self._trace(first), first.color, thickness=2.0, thickness_units="screen"
             )
             marker = self.client.scene.add_icosphere(f"{root}/incisor", radius=0.8, color=first.color)
+            hull = scene.series_hulls[i] if i < len(scene.series_hulls) else None
+            if hull is not None and hull.vertices_mm is not None:  # the trace inside the jaw's own envelope
+                nodes["hull"] = self.client.scene.add_mesh_simple(
+                    f"{root}/hull", hull.vertices_mm, hull.faces, color=hull.color, opacity=0.2, side="double"
+                )
             self.series.append({**nodes, "trace": trace, "incisor": marker})
 
         with gui.add_folder("playback"):
@@ -305,6 +310,10 @@ class ClientView:
             self.play_button = gui.add_button("play", icon=viser.Icon.PLAYER_PLAY)
             self.speed_slider = gui.add_slider("speed ×", min=0.1, max=4.0, step=0.1, initial_value=1.0)
             self.time_slider = gui.add_slider("time s", min=0.0, max=self._duration(), step=0.01, initial_value=0.0)
+            hulls = [s["hull"] for s in self.series if "hull" in s]
+            if hulls:
+                show_hulls = gui.add_checkbox("show envelopes", initial_value=True)
+                show_hulls.on_update(lambda _e: [setattr(h, "visible", show_hulls.value) for h in hulls])
             if n_series > 1:
                 self.layout = gui.add_dropdown("layout", ("side by side", "overlaid"), initial_value="side by side")
                 self.layout.on_update(lambda _e: self._apply_layout())

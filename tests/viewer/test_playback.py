@@ -44,6 +44,9 @@ def test_two_evaluations_play_in_sync_side_by_side_or_overlaid(live):
     ids = live.evaluation_ids[:2]
     with Tab(live, alice, "evaluations=" + ",".join(map(str, ids))) as tab:
         view = tab.view
+        # each jaw with its trace and its own envelope (both here: the reference jaw's)
+        drawn = wire.names(tab.messages)
+        assert {f"/eval{i}/{part}" for i in (0, 1) for part in ("hull", "trace", "incisor", "jaw/mesh")} <= drawn
         first, second = view.scene.playbacks["accuracy"]
         t = 3.456  # s: step 345 of both runs
         view.show(t)
