@@ -372,16 +372,21 @@ class ClientView:
             )
         self.frames_sent += 1
 
+    def _set_playing(self, playing: bool) -> None:  # the caller holds self._lock
+        self.playing = playing
+        self.play_button.label = "pause" if playing else "play"
+        self.play_button.icon = viser.Icon.PLAYER_PAUSE if playing else viser.Icon.PLAYER_PLAY
+
     def toggle(self) -> None:
+        """Play or pause (the play button). Playing from the end starts again from 0 s."""
         with self._lock:
-            self.playing = not self.playing
-            if self.playing and self.time_s >= self._duration() - 1e-9:
-                self.time_s = 0.0
-            self.play_button.label = "pause" if self.playing else "play"
-            self.play_button.icon = viser.Icon.PLAYER_PAUSE if self.playing else viser.Icon.PLAYER_PLAY
-            if self.playing and (self._thread is None or not self._thread.is_alive()):
-                self._thread = threading.Thread(target=self._loop, name="viewer-playback", daemon=True)
-                self._thread.start()
+            self._set_playing(not self.playing)
+            if self.playing:
+                if self.time_s >= self._duration() - 1e-9:
+                    self.time_s = 0.0
+                if self._thread is None:  # else the running loop sees `playing` again and goes on
+                    self._thread = threading.Thread(target=self._loop, name="viewer-playback", daemon=True)
+                    self._thread.start()
 
     def _on_scrub(self, event) -> None:
         if event.client is None:  # our own update of the slider while playing
@@ -401,9 +406,14 @@ class ClientView:
         self.show(0.0)
 
     def _loop(self) -> None:
-        next_frame = time.perf_counter()
-        last = next_frame
-        while self.playing and not self._stop.is_set():
+        """Frames at FRAME_S while playing; the time shown follows the wall clock × speed, so a late frame
+        is skipped, never slowing the jaw down."""
+        next_frame = last = time.perf_counter()
+        while not self._stop.is_set():
+            with self._lock:
+                if not self.playing:
+                    self._thread = None
+                    return
             now = time.perf_counter()
             self.time_s = min(self.time_s + (now - last) * self.speed, self._duration())
             last = now
@@ -412,15 +422,18 @@ class ClientView:
                 self.time_slider.value = round(self.time_s, 2)
             except Exception:  # the client went away mid-frame
                 log.debug("viewer: playback frame failed", exc_info=True)
-                break
+                with self._lock:
+                    self.playing, self._thread = False, None
+                return
             if self.time_s >= self._duration():
-                self.toggle()
-                break
+                with self._lock:
+                    self._set_playing(False)
+                continue
             next_frame += FRAME_S
             delay = next_frame - time.perf_counter()
             if delay > 0:
                 self._stop.wait(delay)
-            else:  # running late: drop the backlog instead of bursting
+            else:  # running late: start the schedule again from now instead of bursting
                 next_frame = time.perf_counter()
 
     def close(self) -> None:
