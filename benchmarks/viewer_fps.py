@@ -7,8 +7,9 @@ random policy on the reference jaw (a few seconds each), starts the API (uvicorn
 /viewer/?evaluations=… through the proxy with a real WebSocket client that speaks viser's protocol, presses
 play and counts the jaw-pose updates it receives (one per frame per evaluation shown). Also prints the
 server's CPU time to build one frame (jaw poses, 24 muscle lines per jaw, incisor, excitation bars).
-With --browser it also opens the page in Debian's Chromium (software WebGL, as on this box) and counts the
-frames the browser draws (requestAnimationFrame) while playing, and the pose updates its tab was sent.
+With --browser [--viewport WxH] it also opens the page in Debian's Chromium (software WebGL, as on this box)
+and counts the frames the browser draws (requestAnimationFrame) while playing, and the pose updates its tab
+was sent.
 Goal on the 2-core dev box: 30 frames/s.
 """
 
@@ -74,6 +75,7 @@ def main() -> None:
     parser.add_argument("--evaluations", type=int, default=2, help="evaluations played side by side (1-4)")
     parser.add_argument("--seconds", type=float, default=10.0, help="how long to count frames")
     parser.add_argument("--browser", action="store_true", help="also measure in Chromium (/usr/bin/chromium)")
+    parser.add_argument("--viewport", default="1280x800", help="browser page WxH (the UI's iframe: ~1100x460)")
     args = parser.parse_args()
 
     t0 = time.perf_counter()
@@ -90,7 +92,8 @@ def main() -> None:
     try:
         measure_websocket(app, base, query, args.seconds)
         if args.browser:
-            measure_browser(app, base, query, args.seconds)
+            width, height = (int(v) for v in args.viewport.lower().split("x"))
+            measure_browser(app, base, query, args.seconds, width, height)
     finally:
         server.should_exit = True
         time.sleep(0.5)
@@ -135,7 +138,7 @@ def measure_websocket(app, base: str, query: str, seconds: float) -> None:
         print(f"server CPU per frame ({len(view.series)} evaluations): {(time.process_time() - t0) / n * 1e3:.2f} ms")
 
 
-def measure_browser(app, base: str, query: str, seconds: float) -> None:
+def measure_browser(app, base: str, query: str, seconds: float, width: int, height: int) -> None:
     from playwright.sync_api import sync_playwright
 
     args = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -145,7 +148,7 @@ def measure_browser(app, base: str, query: str, seconds: float) -> None:
     known = {id(v) for v in state_of(app).server().views()}
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=args)
-        context = browser.new_context(viewport={"width": 1280, "height": 800}, base_url=base)
+        context = browser.new_context(viewport={"width": width, "height": height}, base_url=base)
         context.request.post("/api/v1/auth/login", data={"username": "bench", "password": PASSWORD})
         page = context.new_page()
         page.goto(f"/viewer/?{query}")
@@ -163,7 +166,7 @@ def measure_browser(app, base: str, query: str, seconds: float) -> None:
             int(seconds * 1000),
         )
         elapsed = time.perf_counter() - t0
-        print(f"Chromium (software WebGL): {drawn / seconds:.1f} frames drawn /s, "
+        print(f"Chromium (software WebGL, {width}x{height}): {drawn / seconds:.1f} frames drawn /s, "
               f"{(view.frames_sent - start_sent) / elapsed:.1f} pose updates sent /s")  # fmt: skip
         browser.close()
 
