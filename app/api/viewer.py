@@ -62,6 +62,7 @@ class ViewerState:
         self._server: ViewerServer | None = None
         self.tickets: dict[str, Ticket] = {}
         self.recheck_s = SESSION_RECHECK_S
+        self._client_page: str | None = None
 
     def server(self) -> ViewerServer:
         with self._lock:
@@ -73,6 +74,14 @@ class ViewerState:
     @property
     def started(self) -> ViewerServer | None:
         return self._server
+
+    def client_page(self, server: ViewerServer) -> str:
+        """viser's client page (one static file of ~800 kB), fetched from the viser server once."""
+        if self._client_page is None:
+            reply = httpx.get(f"http://127.0.0.1:{server.port}/", headers={"accept-encoding": "identity"}, timeout=10)
+            reply.raise_for_status()
+            self._client_page = reply.text
+        return self._client_page
 
     def mint(self, credential: str, scene: SceneData) -> str:
         now = time.monotonic()
@@ -169,8 +178,7 @@ def viewer_page(request: Request, actor: Principal, session: DB):
     state = state_of(request.app)
     server = state.server()
     ticket = state.mint(_credential(request), scene)
-    upstream = httpx.get(f"http://127.0.0.1:{server.port}/", headers={"accept-encoding": "identity"}, timeout=10)
-    html = upstream.text.replace("<head>", "<head>" + _LAUNCH.format(t=ticket), 1)
+    html = state.client_page(server).replace("<head>", "<head>" + _LAUNCH.format(t=ticket), 1)
     return Response(html, media_type="text/html; charset=utf-8", headers=FRAME_HEADERS)
 
 
