@@ -10,7 +10,9 @@ a local process dialling viser's port directly — is shown nothing and closed.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import html
+import io
 import json
 import logging
 import secrets
@@ -445,7 +447,12 @@ class ViewerServer:
     """The one viser server of this process (127.0.0.1, `port` 0 = any free port)."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0):
-        self._server = viser.ViserServer(host=host, port=port, label="Posselt", verbose=False)
+        # viser prints a banner with its own URL even when not verbose; browsers must use /viewer/, so it goes to
+        # the debug log instead of the server's output
+        banner = io.StringIO()
+        with contextlib.redirect_stdout(banner):
+            self._server = viser.ViserServer(host=host, port=port, label="Posselt", verbose=False)
+        log.debug("viser: %s", banner.getvalue().strip())
         self._pending: dict[str, tuple[SceneData, float]] = {}
         self._views: dict[int, ClientView] = {}
         self._lock = threading.Lock()
