@@ -116,11 +116,14 @@ class Connection:
         self.writer.close()
 
 
-async def client(host, port, token, targets, until: float, warm_until: float, samples: dict, offset: int, rate: float):
+async def client(host, port, token, targets, until: float, warm_until: float, samples: dict, offset: int, rate: float,
+                 phase: float = 0.0):  # fmt: skip
     conn = Connection(host, port, token)
     await conn.open()
     i = offset
-    next_at = time.perf_counter()
+    # open loop: the clients' requests are spread evenly over one period (`phase` in [0, 1)), as independent
+    # browsers' polls are; all in phase, 50 clients would fire together every period and measure a burst
+    next_at = time.perf_counter() + (phase / rate if rate > 0 else 0.0)
     try:
         while (now := time.perf_counter()) < until:
             if rate > 0:  # open loop: this client's requests are spaced 1/rate apart, whatever the answers take
@@ -200,7 +203,7 @@ def main() -> int:
 
         async def run():
             await asyncio.gather(*(
-                client("127.0.0.1", port, token, targets, until, warm_until, samples, k, args.rate)
+                client("127.0.0.1", port, token, targets, until, warm_until, samples, k, args.rate, k / args.clients)
                 for k in range(args.clients)
             ))  # fmt: skip
 
