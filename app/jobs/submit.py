@@ -77,7 +77,7 @@ def queue_subject_envelope(session: Session, actor: Actor, subject_row) -> Job |
         return None
     spec = {"subject_id": subject_row.id, "base_model_hash": model.model_hash(), "edits": [],
             "model_hash": model.model_hash()}  # fmt: skip
-    return queue.enqueue(session, actor, "envelope", KINDS["envelope"].validate(spec))
+    return queue.enqueue(session, actor, "envelope", KINDS["envelope"].validate(spec), team_id=subject_row.team_id)
 
 
 def queue_job(session: Session, actor: Actor, kind: str, spec: dict, *, max_attempts: int = 3) -> Job:

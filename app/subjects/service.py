@@ -12,12 +12,10 @@ from __future__ import annotations
 import shlex
 from pathlib import Path
 
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import delete, func, or_, select, update
 from sqlalchemy.orm import Session
 
-from app.jobs import queue
-from app.jobs.kinds import KINDS
-from app.jobs.submit import queue_training
+from app.jobs.submit import queue_subject_envelope, queue_training
 from app.planner.plans import create_plan, default_baseline, latest_evaluations
 from app.sim.build import export_mjcf
 from app.store import audit, files, results
@@ -114,15 +112,14 @@ def queue_readiness_jobs(session: Session, actor: Actor, row: Subject, *, minute
     """The envelope job and the baseline plan + its training job (warm-started from the reference brain)."""
     team = session.get(Team, row.team_id)
     team_actor = _team_actor(actor, team)
-    model = model_of(row)
-    spec = {"subject_id": row.id, "base_model_hash": model.model_hash(), "edits": [], "model_hash": model.model_hash()}
-    envelope_job = queue.enqueue(session, team_actor, "envelope", KINDS["envelope"].validate(spec), team_id=team.id)
+    envelope_job = queue_subject_envelope(session, team_actor, row)  # None: already known (same model as before)
     notes = "the unedited jaw: its brain is the baseline of every comparison on this subject"
     plan = create_plan(session, team_actor, subject_id=row.id, name=BASELINE_PLAN_NAME, notes=notes)
     budget = {"total_steps": steps} if steps is not None else {"minutes": minutes}
     (train_job,) = queue_training(session, team_actor, plan.id, {"seeds": [0], "warm_start": True, **budget})
-    report(f"queued its envelope (job {envelope_job.id}) and its baseline brain (plan {plan.id}, job {train_job.id})")
-    return {"envelope_job": envelope_job.id, "baseline_plan": plan.id, "baseline_job": train_job.id}
+    envelope = f"job {envelope_job.id}" if envelope_job is not None else "already computed"
+    report(f"queued its envelope ({envelope}) and its baseline brain (plan {plan.id}, job {train_job.id})")
+    return {"envelope_job": envelope_job and envelope_job.id, "baseline_plan": plan.id, "baseline_job": train_job.id}
 
 
 def find_subject(session: Session, actor: Actor, ref: str, team: str | None = None) -> Subject:
@@ -240,8 +237,8 @@ def delete_subject(session: Session, actor: Actor, row: Subject) -> dict:
     if kept:
         raise Conflict(f"subject {row.code!r} has results ({kept} evaluations and brains); they are kept, so the "
                        "subject is too", field="subject")  # fmt: skip
-    jobs = [j for j in session.scalars(select(Job))
-            if j.plan_id in plan_ids or (j.spec or {}).get("subject_id") == row.id]  # fmt: skip
+    candidates = session.scalars(select(Job).where(or_(Job.plan_id.in_(plan_ids), Job.kind == "envelope")))
+    jobs = [j for j in candidates if j.plan_id in plan_ids or (j.spec or {}).get("subject_id") == row.id]
     running = [j.id for j in jobs if j.state == "running"]
     if running:
         raise Conflict(f"subject {row.code!r}: job(s) {running} are running; cancel them first", field="subject")
