@@ -190,13 +190,14 @@ def test_warm_start_refuses_a_differently_shaped_brain(tmp_path):
 # -- learning --------------------------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_sac_learns_to_hold_the_incisor_5_mm_below_icp_against_gravity():
-    """A real jaw, a real SAC (2×256 nets, 8 jaws at 0.25 updates per step, a short warm-up), 4k updates.
+    """A real jaw, a real SAC (2×256 nets, 8 jaws at 0.25 updates per step, a short warm-up), 5.5k updates.
 
     Every episode asks for the same point 5 mm below ICP. Doing nothing, the jaw sags to ~11 mm below ICP
     (5.9 mm off); clenching everything stays near ICP (6.0 mm off); holding 5 mm down needs a small, balanced
-    closer tone found by feedback. Measured best: 0.6–0.9 mm over seeds 0 and 1 on the machine that wrote this
-    test, 2.2 mm with the same code on an AVX-512 machine (torch's kernels differ by CPU in the last bit, and a
-    4k-update run is that sensitive). 3 mm is half the failure modes' distance: the hold was learned.
+    closer tone found by feedback. 2 mm is well clear of both failure modes and leaves room for the ±0.5–1 mm
+    swing between consecutive evaluations. At 4k updates the best was 0.6–0.9 mm (seeds 0, 1) on the machine that
+    wrote this test but 2.2 mm on an AVX-512 one (torch's kernels differ by CPU in the last bit, and so early a
+    run is that sensitive); at 5.5k updates that machine reaches 1.4 mm, hence this budget.
     """
     target = np.array(reference_subject().incisor_mm) + np.array([0.0, 0.0, -5.0])
     everywhere = {name: target for name in ENDPOINTS}  # every sampled target is this point
@@ -210,8 +211,8 @@ def test_sac_learns_to_hold_the_incisor_5_mm_below_icp_against_gravity():
 
     config = SACConfig(scale_observations=True, num_envs=8, updates_per_step=0.25, learning_starts=2_000)
     result = _train(
-        config, endpoints_mm=everywhere, total_steps=18_000, evaluate=final_distance_mm, evaluate_every_steps=3_000
+        config, endpoints_mm=everywhere, total_steps=24_000, evaluate=final_distance_mm, evaluate_every_steps=3_000
     )
-    assert result.best_score < 3.0, [round(e.score, 2) for e in result.evaluations]
+    assert result.best_score < 2.0, [round(e.score, 2) for e in result.evaluations]
     assert final_distance_mm(result.best_policy) == pytest.approx(result.best_score)  # deterministic
-    assert 4_000 <= result.updates <= 4_002  # (18,000 − 2,000) × 0.25, give or take the last vector step
+    assert 5_500 <= result.updates <= 5_502  # (24,000 − 2,000) × 0.25, give or take the last vector step
