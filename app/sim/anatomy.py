@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, field, replace
 SCHEMA_VERSION = 1
 #: Part of every model hash: bump it whenever app/sim/build.py changes the physics built from the same data,
 #: so cached envelopes and trained brains of the old physics are recognised as stale.
-PHYSICS_VERSION = "jaw-physics-1"
+PHYSICS_VERSION = "jaw-physics-2"  # 2: condylar head radius at the posterior wall, anterior stop
 
 #: The 24 muscles in action order. Fixed forever: a removed muscle keeps its slot.
 MUSCLE_NAMES: tuple[str, ...] = (
@@ -111,6 +111,15 @@ class Guide:
     """The articular-eminence guide each condyle follows (bilateral: on the curve, neither above nor below).
 
     u = anterior travel in mm; inferior drop(u) = c1·u + c2·u² + c3·u³, extended linearly past 0 and travel_mm.
+
+    The condyle point is the top of the condylar head, the point that rides the eminence. Two limits on u:
+    - posterior: the wall plane (through condyle + posterior_wall_offset_mm, normal posterior_wall_normal) meets
+      the back of the condylar head, a sphere of `condyle_radius_mm` whose top is the condyle point (with
+      radius 0 the point itself meets the wall);
+    - anterior: `anterior_stop_mm`, where protrusion ends. Both are calibrated for the reference subject (see
+      app/sim/reference/landmarks.json and the README's "TMJ limits"): the wall against the point itself and a
+      stop at the guide's 12 mm end let the reference jaw retrude 3.2 mm at the condyle (RCP 4.7 mm behind
+      ICP) and protrude 14.9 mm, outside the paper's model (2.8 and 10.1 mm) and healthy adults (7–11 mm).
     """
 
     drop_coefficients_mm: tuple[float, float, float]
@@ -118,6 +127,11 @@ class Guide:
     lateral_limit_mm: float
     posterior_wall_offset_mm: Vec3
     posterior_wall_normal: Vec3
+    condyle_radius_mm: float = 0.0
+    anterior_stop_mm: float | None = None  # None: the end of the guide (travel_mm)
+
+    def anterior_limit_mm(self) -> float:
+        return self.travel_mm if self.anterior_stop_mm is None else self.anterior_stop_mm
 
     def drop_mm(self, u_mm: float) -> float:
         c1, c2, c3 = self.drop_coefficients_mm
@@ -139,10 +153,12 @@ class Guide:
         n = self.posterior_wall_normal
         off = self.posterior_wall_offset_mm
 
-        # signed distance of the condyle at travel u from the wall plane (positive = allowed side)
+        r = self.condyle_radius_mm
+
+        # signed distance of the condylar head (centre r below the point, less r) from the wall plane
         def dist(u):
-            p = (0.0, -u, -self.drop_mm(u))
-            return sum(n[i] * (p[i] - off[i]) for i in range(3))
+            p = (0.0, -u, -self.drop_mm(u) - r)
+            return sum(n[i] * (p[i] - off[i]) for i in range(3)) - r
 
         lo, hi = -20.0, 0.0
         if dist(hi) <= 0:
@@ -282,6 +298,8 @@ class Subject:
                 lateral_limit_mm=float(g["lateral_limit_mm"]),
                 posterior_wall_offset_mm=_vec3(g["posterior_wall_offset_mm"], "guide.posterior_wall_offset_mm"),
                 posterior_wall_normal=_vec3(g["posterior_wall_normal"], "guide.posterior_wall_normal"),
+                condyle_radius_mm=float(g.get("condyle_radius_mm", 0.0)),
+                anterior_stop_mm=None if g.get("anterior_stop_mm") is None else float(g["anterior_stop_mm"]),
             )
             j = d["jaw"]
             jaw = MassProperties(
@@ -352,7 +370,13 @@ class Subject:
                 raise SubjectError(f"capsules.{c.name}.jaw_mm: expected 4 jaw points")
         if self.condyle_left_mm[0] <= self.condyle_right_mm[0]:
             raise SubjectError("condyle_left_mm: the left condyle must lie at larger x (+x = subject's left)")
-        self.guide.wall_travel_mm()
+        g = self.guide
+        if not (math.isfinite(g.condyle_radius_mm) and 0.0 <= g.condyle_radius_mm <= 10.0):
+            raise SubjectError("guide.condyle_radius_mm: expected 0–10 mm (the condylar head's radius)")
+        stop = g.anterior_limit_mm()
+        if not (math.isfinite(stop) and 1.0 <= stop <= g.travel_mm + 5.0):
+            raise SubjectError(f"guide.anterior_stop_mm: expected 1 mm to {g.travel_mm + 5.0:g} mm (guide end + 5)")
+        g.wall_travel_mm()
 
 
 def _round_floats(obj, ndigits: int = 6):

@@ -233,7 +233,7 @@ def build_mjcf(subject: Subject, mesh_files: dict[str, str] | None = None) -> st
         add(f'    <body name="tracker_{side}" pos="{_v(c)}">')
         add(f'      <inertial pos="0 0 0" mass="{TRACKER_MASS_KG}" diaginertia="1e-7 1e-7 1e-7"/>')
         add(f'      <joint name="tmj_{side}_anterior" type="slide" axis="0 -1 0" '
-            f'range="{wall_u * MM:.7g} {s.guide.travel_mm * MM:.7g}" solreflimit="{LIMIT_SOLREF}" '
+            f'range="{wall_u * MM:.7g} {s.guide.anterior_limit_mm() * MM:.7g}" solreflimit="{LIMIT_SOLREF}" '
             f'solimplimit="{LIMIT_SOLIMP}"/>')  # fmt: skip
         add(f'      <joint name="tmj_{side}_inferior" type="slide" axis="0 0 -1"/>')
         add(f'      <joint name="tmj_{side}_lateral" type="slide" axis="1 0 0" '

@@ -143,6 +143,34 @@ def test_posterior_wall_limits_retrusion(subject, jaw):
         assert jaw.condyle_travel_mm(side)[0] >= wall - 0.2
 
 
+def test_protrusion_ends_at_the_anterior_stop(subject, jaw):
+    # all four lateral pterygoids at full: the condyles slide forward to the stop, not to the guide's end
+    jaw.step(excitation(["rsp", "lsp", "rip", "lip"]), 400)
+    stop = subject.guide.anterior_limit_mm()
+    assert stop < subject.guide.travel_mm
+    for side in ("left", "right"):
+        assert stop - 1.0 <= jaw.condyle_travel_mm(side)[0] <= stop + 0.2
+
+
+def test_the_posterior_wall_meets_the_back_of_the_condylar_head(subject):
+    from dataclasses import replace
+
+    from app.sim.anatomy import SubjectError
+
+    g = subject.guide
+    point_only = replace(g, condyle_radius_mm=0.0).wall_travel_mm()
+    assert point_only == pytest.approx(-3.15, abs=0.02)  # the wall plane meets the guide's linear extension
+    # a head of radius r whose top rides the guide meets the wall earlier: closed form for the linear extension
+    n, c1 = np.array(g.posterior_wall_normal), g.drop_coefficients_mm[0]
+    r = g.condyle_radius_mm
+    expected = (n[1] * g.posterior_wall_offset_mm[1] + (1.0 + n[2]) * r) / (-n[1] - n[2] * c1)
+    assert g.wall_travel_mm() == pytest.approx(expected, abs=1e-6)
+    assert point_only < g.wall_travel_mm() < 0
+    for bad in (replace(g, condyle_radius_mm=-1.0), replace(g, anterior_stop_mm=0.0)):
+        with pytest.raises(SubjectError, match="guide"):
+            replace(subject, guide=bad).validate()
+
+
 def test_closers_stepped_to_full_never_push_the_incisor_above_icp_or_into_the_teeth(jaw):
     # ~1.5 kN on a 0.2 kg jaw moves millimetres per millisecond: contacts must hold from the first step
     highest, deepest = -np.inf, 0.0

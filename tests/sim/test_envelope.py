@@ -47,15 +47,12 @@ def test_end_point_magnitudes_are_within_25_percent_of_the_paper_model(reference
     assert abs(ours - paper) <= 0.25 * paper, f"{name}: {ours:.2f} mm vs paper {paper:.2f} mm"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known deviation: with the specified guide (anterior stop at 12 mm) the protruders reach the stop "
-    "and the closers rotate the incisor up and forward: PR ≈ 14.9 mm vs the paper's 10.1 mm",
-)
 def test_maximum_protrusion_is_within_25_percent_of_the_paper_model(reference):
     ours = np.linalg.norm(reference.displacement_mm("PR"))
     paper = np.linalg.norm(PAPER["PR"])
-    assert abs(ours - paper) <= 0.25 * paper
+    assert abs(ours - paper) <= 0.25 * paper, f"PR: {ours:.2f} mm vs paper {paper:.2f} mm"
+    # and within healthy adults' protrusion (Posselt: 7–11 mm)
+    assert 7.0 <= -reference.displacement_mm("PR")[1] <= 11.0
 
 
 @pytest.mark.parametrize("name", ["MO", "PR", "LL", "RL"])
@@ -89,11 +86,6 @@ def test_edge_to_edge_follows_from_the_upper_incisor_edge(subject, reference):
     np.testing.assert_allclose(reference.displacement_mm("E"), subject.upper_incisor_edge_offset_mm, atol=1e-6)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known deviation: the specified posterior wall meets the linearly extended guide 3.15 mm behind the "
-    "condyle, so the condyles retrude 3.2 mm and RCP lies ≈ 4.7 mm behind ICP vs the paper's 2.5 mm",
-)
 def test_retruded_contact_position_is_within_1_5_mm_of_the_paper(reference):
     assert np.linalg.norm(reference.displacement_mm("RCP") - PAPER["RCP"]) <= 1.5
 

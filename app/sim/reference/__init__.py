@@ -78,6 +78,8 @@ def reference_subject() -> Subject:
             lateral_limit_mm=g["lateral_limit_mm"],
             posterior_wall_offset_mm=tuple(g["posterior_wall_offset_mm"]),
             posterior_wall_normal=tuple(g["posterior_wall_normal"]),
+            condyle_radius_mm=g["condyle_radius_mm"],
+            anterior_stop_mm=g["anterior_stop_mm"],
         ),
         incisor_mm=tuple(lm["incisor_mm"]),
         lower_contacts_mm=mirror_contacts(lm["lower_contacts_left_mm"], lm["incisor_mm"][0]),
