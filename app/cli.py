@@ -207,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--w-r", type=float, default=None, help="effort weight (default 0.5)")
     t.add_argument("--w-s", type=float, default=None, help="symmetry weight (default 0)")
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--recipe", default="shipped", choices=["shipped", "quick", "paper"])
+    t.add_argument("--recipe", default="shipped", choices=["shipped", "quick", "continuous", "paper"])
     t.add_argument("--checkpoint", help="checkpoint file: written periodically, resumed when it exists")
     t.add_argument("--evaluate-every", type=int, default=25_000, help="env steps between protocol evaluations")
     t.add_argument("--out", required=True, help="policy file to write (its card goes beside it as .json)")

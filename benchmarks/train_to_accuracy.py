@@ -47,7 +47,7 @@ import numpy as np
 import torch
 
 from app.rl.policy import Policy
-from app.rl.sac import SACConfig, paper_recipe, quick_recipe, shipped_recipe
+from app.rl.sac import SACConfig, continuous_recipe, paper_recipe, shipped_recipe
 from app.rl.train import TrainProgress, train
 from app.sim.env import ENDPOINT_NAMES, JawReachEnv
 from app.sim.envelope import envelope_for
@@ -56,7 +56,7 @@ from app.sim.reference import reference_subject
 THRESHOLDS_MM = (5.0, 2.0, 1.0)
 N_INTERIOR_TARGETS = 8
 STEPS_PER_TARGET = 100
-RECIPES = {"paper": paper_recipe, "shipped": shipped_recipe, "quick": quick_recipe}
+RECIPES = {"paper": paper_recipe, "shipped": shipped_recipe, "quick": shipped_recipe, "continuous": continuous_recipe}
 
 
 def protocol_targets_mm() -> tuple[tuple[str, ...], np.ndarray, str]:
@@ -234,7 +234,7 @@ def print_table(results: list[dict]) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--recipes", default="shipped,paper", help="comma-separated: shipped, quick, paper")
+    ap.add_argument("--recipes", default="shipped,paper", help="shipped (alias quick), continuous, paper")
     ap.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget per recipe")
     ap.add_argument("--eval-every-s", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)

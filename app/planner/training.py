@@ -15,7 +15,7 @@ from pathlib import Path
 
 from app.planner.protocol import run_protocol
 from app.rl.policy import Policy
-from app.rl.sac import SACConfig, paper_recipe, quick_recipe, shipped_recipe
+from app.rl.sac import SACConfig, continuous_recipe, paper_recipe, shipped_recipe
 from app.rl.train import TrainProgress, TrainResult, train
 from app.sim.anatomy import Subject
 from app.sim.edits import Edit, apply_edits, plan_to_dict
@@ -23,7 +23,12 @@ from app.sim.edits import Edit, apply_edits, plan_to_dict
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 BASELINE_POLICY = MODELS_DIR / "baseline-reference.pt"
 BASELINE_CARD = MODELS_DIR / "baseline-reference.json"
-RECIPES: dict[str, Callable[..., SACConfig]] = {"shipped": shipped_recipe, "quick": quick_recipe, "paper": paper_recipe}
+RECIPES: dict[str, Callable[..., SACConfig]] = {
+    "shipped": shipped_recipe,
+    "quick": shipped_recipe,  # the shipped recipe's name while it was a candidate
+    "continuous": continuous_recipe,
+    "paper": paper_recipe,
+}
 
 
 class TrainingError(ValueError):

@@ -144,28 +144,33 @@ def paper_recipe(**overrides) -> SACConfig:
 
 
 def shipped_recipe(**overrides) -> SACConfig:
-    """The recipe the shipped baseline brain was trained with (models/baseline-reference.json): the paper's SAC
-    with observations scaled, 8 jaws side by side at 0.25 updates per env step, the jaw carried on across
-    episodes as in the paper. 55 min gave a protocol median of 0.56 mm (first under 1 mm at ~13 min)."""
+    """What Posselt trains by default and what trained the shipped baseline brain (models/baseline-reference.json):
+    the paper's SAC with observations scaled, 16 jaws side by side at 0.125 updates per env step, every episode
+    from ICP. (It was called `quick` while a candidate; the name still works.)
+
+    From benchmarks/train_to_accuracy.py (10-minute runs on this 2-core box, the planner's 21-target protocol;
+    figures in that file's docstring) and the baseline's 50-minute run. On one core the gradient update is the
+    cost (~20 ms at 2×256 when the box is shared) and an env step is ~0.3 ms, so many jaws buy a replay 8×
+    richer per update for ~10 % more wall-clock: at the same update count the paper's one jaw at one update per
+    step is worst (best 2.1 mm in 10 min), 8 jaws at 0.25 reach 2 mm ~1.5× sooner, and resetting the jaw at
+    every episode (rather than carrying it on as the paper did) reaches 1 mm at 8–9 min on two seeds; 16 jaws at
+    0.125 do the same or a little better (1 mm at 6–8 min on seeds 0 and 1) and hold below 1 mm more steadily.
+    2×128 nets do ~1.7× more updates per second but learn less per update and end worse.
+    """
+    base = SACConfig(scale_observations=True, num_envs=16, updates_per_step=0.125, keep_state_across_episodes=False)
+    return replace(base, **overrides)
+
+
+def continuous_recipe(**overrides) -> SACConfig:
+    """The recipe of the first shipped baseline (physics version 1): 8 jaws at 0.25 updates per env step, the
+    jaw carried on across episodes as in the paper. 55 min gave a protocol median of 0.56 mm (first under 1 mm
+    at ~13 min); the shipped recipe gets there sooner."""
     base = SACConfig(scale_observations=True, num_envs=8, updates_per_step=0.25)
     return replace(base, **overrides)
 
 
-def quick_recipe(**overrides) -> SACConfig:
-    """The fastest recipe measured so far, a candidate to become the shipped one once a full-length run and a
-    retrained baseline confirm it: 16 jaws at 0.125 updates per env step, every episode from ICP.
-
-    From benchmarks/train_to_accuracy.py (10-minute runs on this 2-core box, the planner's 21-target protocol;
-    figures in that file's docstring). On one core the gradient update is the cost (~20 ms at 2×256 when the
-    box is shared) and an env step is ~0.3 ms, so many jaws buy a replay 8× richer per update for ~10 % more
-    wall-clock: at the same update count the paper's one jaw at one update per step is worst (best 2.1 mm in
-    10 min), 8 jaws at 0.25 reach 2 mm ~1.5× sooner, and resetting the jaw at every episode (rather than
-    carrying it on as the paper did) reaches 1 mm at 8–9 min on two seeds; 16 jaws at 0.125 do the same or a
-    little better (1 mm at 6–8 min on seeds 0 and 1) and hold below 1 mm more steadily. 2×128 nets do ~1.7×
-    more updates per second but learn less per update and end worse.
-    """
-    base = SACConfig(scale_observations=True, num_envs=16, updates_per_step=0.125, keep_state_across_episodes=False)
-    return replace(base, **overrides)
+#: The name the shipped recipe had while it was a candidate (jobs and cards written then still say it).
+quick_recipe = shipped_recipe
 
 
 # -- networks -------------------------------------------------------------------------------------------------

@@ -111,7 +111,10 @@ def test_every_target_lies_inside_the_base_envelope_hull(subject, envelope):
 def test_interior_targets_are_spread_out_not_clustered(subject):
     points = np.array([p for _, p in protocol_targets(subject)])
     gaps = np.linalg.norm(points[:, None] - points[None], axis=2) + np.eye(len(points)) * 1e9
-    assert gaps.min() > 2.0  # mm: no two targets ask the same thing
+    # mm: no two targets ask the same thing. The closest pair is 0.5RCP+0.5R and 0.5R+0.5ICP, half of RCP's
+    # distance from ICP apart: 1.5 mm since the TMJ calibration (physics 2) put RCP 3.1 mm behind ICP, still
+    # three times the baseline's median error (~0.5 mm)
+    assert gaps.min() > 1.5
 
 
 # -- running -------------------------------------------------------------------------------------------------
