@@ -10,7 +10,7 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Request, Response
 
 from app.api import present, schemas
-from app.api.deps import DB, SESSION_COOKIE, Admin, Paging, Principal, page
+from app.api.deps import DB, SESSION_COOKIE, Admin, Paging, Principal, on_db, page
 from app.store import accounts
 from app.store.errors import AuthError, NotFound
 
@@ -106,14 +106,14 @@ def logout(request: Request, actor: Principal, session: DB):
 @router.get("/auth/me", response_model=schemas.MeOut, tags=["auth"])
 async def me(request: Request, actor: Principal, session: DB):
     web = getattr(request.state, "web_session", None)
-    return _me(actor, session, web.csrf_token if web is not None else None)
+    return await on_db(session, _me, actor, session, web.csrf_token if web is not None else None)
 
 
 # -- tokens ---------------------------------------------------------------------------------------------------
 @router.get("/tokens", response_model=list[schemas.TokenOut], tags=["tokens"])
 async def list_tokens(actor: Principal, session: DB):
     """Your API tokens (never the tokens themselves: only their first characters)."""
-    return [present.token_out(t) for t in accounts.list_tokens(session, actor)]
+    return await on_db(session, lambda: [present.token_out(t) for t in accounts.list_tokens(session, actor)])
 
 
 @router.post("/tokens", response_model=schemas.TokenCreated, status_code=201, tags=["tokens"])
@@ -139,8 +139,11 @@ def revoke_token(token_id: IdPath, request: Request, actor: Principal, session: 
 # -- users and teams (admins) ---------------------------------------------------------------------------------
 @router.get("/users", response_model=schemas.Page[schemas.UserOut], tags=["users"])
 async def list_users(actor: Admin, session: DB, paging: Paging):
-    rows, total = accounts.list_users(session, actor, limit=paging.limit, offset=paging.offset)
-    return page([present.user_out(u) for u in rows], total, paging)
+    def answer():
+        rows, total = accounts.list_users(session, actor, limit=paging.limit, offset=paging.offset)
+        return page([present.user_out(u) for u in rows], total, paging)
+
+    return await on_db(session, answer)
 
 
 @router.post("/users", response_model=schemas.UserOut, status_code=201, tags=["users"])
@@ -151,7 +154,7 @@ def add_user(body: schemas.UserCreate, actor: Admin, session: DB):
 
 @router.get("/users/{user_id}", response_model=schemas.UserOut, tags=["users"])
 async def get_user(user_id: IdPath, actor: Admin, session: DB):
-    return present.user_out(accounts.get_user(session, actor, user_id))
+    return await on_db(session, lambda: present.user_out(accounts.get_user(session, actor, user_id)))
 
 
 @router.patch("/users/{user_id}", response_model=schemas.UserOut, tags=["users"])
@@ -166,7 +169,9 @@ def update_user(user_id: IdPath, body: schemas.UserUpdate, request: Request, act
 @router.get("/teams", response_model=list[schemas.TeamOut], tags=["users"])
 async def list_teams(actor: Principal, session: DB):
     """All teams for an admin; your own team otherwise."""
-    return [schemas.TeamOut.model_validate(t) for t in accounts.list_teams(session, actor)]
+    return await on_db(
+        session, lambda: [schemas.TeamOut.model_validate(t) for t in accounts.list_teams(session, actor)]
+    )
 
 
 @router.post("/teams", response_model=schemas.TeamOut, status_code=201, tags=["users"])

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import inspect
 import time
-from collections.abc import AsyncIterator
-from typing import Annotated
+from collections.abc import AsyncIterator, Callable
+from typing import Annotated, TypeVar
 
 import pydantic_core
 from fastapi import Depends, Query, Request
 from fastapi.responses import Response
+from sqlalchemy.ext.asyncio import AsyncSession
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
@@ -25,14 +27,31 @@ CSRF_HEADER = "x-csrf-token"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 
+_ASYNC = "posselt.async_session"  # Session.info key: the AsyncSession whose sync facade this session is
+T = TypeVar("T")
+
+
 async def db_session(request: Request) -> AsyncIterator[Session]:
     """One transaction per request: read-only for GET (never waits for a writer on SQLite), committed before
     the response is sent for the rest (scope="function" below), rolled back on any error.
 
-    The plain GET endpoints are `async def` and query inline on the event loop: an indexed read takes well
-    under a millisecond, far less than a hop to the thread pool costs under load. Writes, file downloads and
-    anything heavy stay plain `def` (FastAPI runs those in its thread pool)."""
+    The GET endpoints are `async def` and run their (synchronous) store code through `on_db`: inline on SQLite,
+    where an indexed read takes well under a millisecond, far less than a hop to the thread pool costs under
+    load; on PostgreSQL through SQLAlchemy's asyncio bridge (the same ORM code in a greenlet, psycopg's async
+    connections), so each query's network wait lets the event loop serve other requests instead of blocking
+    it (blocking, the API saturated at ~230 requests/s, half of it waiting on the server). Writes, file
+    downloads and anything heavy stay plain `def` on synchronous sessions (FastAPI runs those in its thread
+    pool)."""
     read_only = request.method in SAFE_METHODS
+    async_engine = getattr(request.app.state, "async_engine", None)
+    if read_only and async_engine is not None and _runs_on_event_loop(request):
+        bridge = AsyncSession(async_engine, expire_on_commit=False)
+        bridge.sync_session.info[_ASYNC] = bridge
+        try:
+            yield bridge.sync_session
+        finally:
+            await bridge.close()  # read-only: closing ends the transaction
+        return
     session = new_session(request.app.state.engine, read_only=read_only)
     try:
         yield session
@@ -45,14 +64,30 @@ async def db_session(request: Request) -> AsyncIterator[Session]:
         session.close()
 
 
+def _runs_on_event_loop(request: Request) -> bool:
+    """Whether this request's endpoint is `async def` (a plain `def` one runs in a thread: no greenlet there)."""
+    route = request.scope.get("route")
+    return route is not None and inspect.iscoroutinefunction(getattr(route, "endpoint", None))
+
+
+async def on_db(session: Session, fn: Callable[..., T], *args, **kwargs) -> T:
+    """Run synchronous store code that uses a GET request's `session`: inline on SQLite, in the asyncio
+    bridge's greenlet on PostgreSQL (any ORM query outside it would fail there with MissingGreenlet). Build the
+    whole response inside `fn`, so that lazy loads happen inside too."""
+    bridge: AsyncSession | None = session.info.get(_ASYNC)
+    if bridge is None:
+        return fn(*args, **kwargs)
+    return await bridge.run_sync(lambda _sync_session: fn(*args, **kwargs))
+
+
 DB = Annotated[Session, Depends(db_session, scope="function")]
 
 
 async def current_actor(request: Request, session: DB) -> Actor:
     """Who is calling: a bearer token (batch scripts) or a session cookie (browser, with the CSRF header on
     every state change). Everything but /health and /auth/login needs one."""
-    if request.method in SAFE_METHODS:  # a read never waits for a lock: sub-millisecond, so inline
-        return _authenticate(request, session)
+    if request.method in SAFE_METHODS:  # a read never waits for a lock: inline (SQLite) or bridged (PostgreSQL)
+        return await on_db(session, _authenticate, request, session)
     return await run_in_threadpool(_authenticate, request, session)  # a write's BEGIN IMMEDIATE may wait
 
 

@@ -12,7 +12,7 @@ from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from app.api import present, schemas
-from app.api.deps import DB, Paging, Principal, json_with_etag, page
+from app.api.deps import DB, Paging, Principal, json_with_etag, on_db, page
 from app.jobs import queue, submit
 from app.store.db import read_session
 from app.store.models import JOB_STATES, TERMINAL_JOB_STATES
@@ -35,17 +35,20 @@ async def list_jobs(
     plan_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
     sweep_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
 ):
-    rows, total = queue.list_jobs(
-        session,
-        actor,
-        state=state,
-        kind=kind,
-        plan_id=plan_id,
-        sweep_id=sweep_id,
-        limit=paging.limit,
-        offset=paging.offset,
-    )
-    return json_with_etag(request, page([present.job_out(j) for j in rows], total, paging))
+    def answer():
+        rows, total = queue.list_jobs(
+            session,
+            actor,
+            state=state,
+            kind=kind,
+            plan_id=plan_id,
+            sweep_id=sweep_id,
+            limit=paging.limit,
+            offset=paging.offset,
+        )
+        return json_with_etag(request, page([present.job_out(j) for j in rows], total, paging))
+
+    return await on_db(session, answer)
 
 
 @router.post("/jobs", response_model=schemas.JobOut, status_code=202)
@@ -58,7 +61,7 @@ def create_job(body: schemas.JobCreate, actor: Principal, session: DB):
 @router.get("/jobs/{job_id}", response_model=schemas.JobOut)
 async def get_job(job_id: IdPath, request: Request, actor: Principal, session: DB):
     """State and progress: percent, steps, current median error (mm), ETA (s)."""
-    return json_with_etag(request, present.job_out(queue.get_job(session, actor, job_id)))
+    return await on_db(session, lambda: json_with_etag(request, present.job_out(queue.get_job(session, actor, job_id))))
 
 
 @router.post("/jobs/{job_id}/cancel", response_model=schemas.JobOut)
@@ -75,10 +78,13 @@ async def job_logs(
     after_id: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
     limit: Annotated[int, Query(ge=1, le=1000)] = 500,
 ):
-    return [
-        schemas.JobLogOut.model_validate(r)
-        for r in queue.job_logs(session, actor, job_id, after_id=after_id, limit=limit)
-    ]
+    return await on_db(
+        session,
+        lambda: [
+            schemas.JobLogOut.model_validate(r)
+            for r in queue.job_logs(session, actor, job_id, after_id=after_id, limit=limit)
+        ],
+    )
 
 
 def _sse(event: str, data, event_id: int | None = None) -> str:
@@ -100,7 +106,7 @@ async def job_events(
 ):
     """Server-Sent Events: `job` (state + progress, whenever it changes), `log` (each new log line; its id is
     the line's, so a reconnect with Last-Event-ID resumes after it) and `end` when the job is finished."""
-    await run_in_threadpool(queue.get_job, session, actor, job_id)  # 404 before the stream starts
+    await on_db(session, queue.get_job, session, actor, job_id)  # 404 before the stream starts
     engine = request.app.state.engine
 
     def snapshot(after_id: int):

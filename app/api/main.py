@@ -19,7 +19,7 @@ from app.api.deps import ActorCache
 from app.api.middleware import DEFAULT_MAX_BODY_BYTES, BodyLimit, SecurityHeaders
 from app.api.pages import router as pages_router  # the browser UI at /
 from app.store import migrate
-from app.store.db import get_engine, read_session, session_scope
+from app.store.db import async_read_engine, get_engine, read_session, session_scope
 from app.store.subjects import ensure_reference_subject
 
 API_PREFIX = "/api/v1"
@@ -40,8 +40,14 @@ def create_app(
         migrate.check_current(engine)
         with session_scope(engine) as session:
             ensure_reference_subject(session)
-        yield
-        viewer.shutdown(_app)  # the viser server, if a /viewer/ request started one
+        _app.state.async_engine = async_read_engine(engine)  # PostgreSQL's reads (see deps.db_session)
+        try:
+            yield
+        finally:
+            viewer.shutdown(_app)  # the viser server, if a /viewer/ request started one
+            if _app.state.async_engine is not None:
+                await _app.state.async_engine.dispose()
+                _app.state.async_engine = None
 
     api = FastAPI(
         title="Posselt",
@@ -53,6 +59,7 @@ def create_app(
         lifespan=lifespan,
     )
     api.state.engine = engine
+    api.state.async_engine = None  # set while the app runs (lifespan)
     api.state.login_limiter = login_limiter or accounts.LoginLimiter()
     api.state.actor_cache = ActorCache(auth_cache_s)
     errors.install(api)
@@ -69,11 +76,16 @@ def create_app(
     v1 = APIRouter(prefix=API_PREFIX)
 
     @v1.get("/health", response_model=schemas.Health, tags=["health"], responses={503: {}})
-    async def health():
+    async def health(request: Request):
         """Liveness and database reachability; needs no sign-in."""
+        query = text("SELECT version_num FROM alembic_version")
         try:
-            with read_session(engine) as session:
-                revision = session.execute(text("SELECT version_num FROM alembic_version")).scalar()
+            if (async_engine := request.app.state.async_engine) is not None:
+                async with async_engine.connect() as conn:
+                    revision = (await conn.execute(query)).scalar()
+            else:
+                with read_session(engine) as session:
+                    revision = session.execute(query).scalar()
         except Exception as exc:  # the database is down: say so, without details
             log.warning("health: database unreachable: %s", exc)
             return JSONResponse(

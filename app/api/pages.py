@@ -15,7 +15,7 @@ from fastapi import APIRouter, Request
 from fastapi import Path as PathParam
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse
 
-from app.api.deps import DB, SESSION_COOKIE
+from app.api.deps import DB, SESSION_COOKIE, on_db
 from app.store import accounts
 from app.store.errors import AuthError
 
@@ -55,7 +55,7 @@ def _file(relative: str) -> FileResponse:
 @router.get("/")
 async def index(request: Request, session: DB):
     """The app shell (its pages are ES modules routed by the URL's #fragment); sign-in first."""
-    if not signed_in(request, session):
+    if not await on_db(session, signed_in, request, session):
         return RedirectResponse("/login", status_code=303)
     return _file("index.html")
 
@@ -71,6 +71,6 @@ async def asset(relative: Annotated[str, PathParam(max_length=200)], request: Re
     if not path.is_relative_to(STATIC_DIR) or not path.is_file():
         return JSONResponse(status_code=404, content={"detail": f"no such file: /static/{relative}"})
     relative = path.relative_to(STATIC_DIR).as_posix()
-    if relative not in PUBLIC_ASSETS and not signed_in(request, session):
+    if relative not in PUBLIC_ASSETS and not await on_db(session, signed_in, request, session):
         return JSONResponse(status_code=401, content={"detail": "sign in first (/login)"})
     return _file(relative)

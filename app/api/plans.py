@@ -11,7 +11,7 @@ from fastapi import APIRouter, Header, Path, Query, Request
 from fastapi.responses import JSONResponse, Response
 
 from app.api import present, schemas
-from app.api.deps import DB, Paging, Principal, etag_of, json_with_etag, page, render
+from app.api.deps import DB, Paging, Principal, etag_of, json_with_etag, on_db, page, render
 from app.jobs import submit
 from app.planner import plans
 from app.store import files, results, subjects
@@ -36,17 +36,20 @@ async def list_plans(
     include_archived: bool = False,
     all_versions: Annotated[bool, Query(description="every version, not only the latest of each plan")] = False,
 ):
-    rows, total = plans.list_plans(
-        session,
-        actor,
-        subject_id=subject_id,
-        name_contains=name,
-        include_archived=include_archived,
-        latest_only=not all_versions,
-        limit=paging.limit,
-        offset=paging.offset,
-    )
-    return json_with_etag(request, page([present.plan_out(p) for p in rows], total, paging))
+    def answer():
+        rows, total = plans.list_plans(
+            session,
+            actor,
+            subject_id=subject_id,
+            name_contains=name,
+            include_archived=include_archived,
+            latest_only=not all_versions,
+            limit=paging.limit,
+            offset=paging.offset,
+        )
+        return json_with_etag(request, page([present.plan_out(p) for p in rows], total, paging))
+
+    return await on_db(session, answer)
 
 
 @router.post("/plans", response_model=schemas.PlanOut, status_code=201)
@@ -67,7 +70,9 @@ def create_plan(body: schemas.PlanCreate, actor: Principal, session: DB):
 
 @router.get("/plans/{plan_id}", response_model=schemas.PlanOut)
 async def get_plan(plan_id: IdPath, request: Request, actor: Principal, session: DB):
-    return json_with_etag(request, _detail(session, plans.get_plan(session, actor, plan_id)))
+    return await on_db(
+        session, lambda: json_with_etag(request, _detail(session, plans.get_plan(session, actor, plan_id)))
+    )
 
 
 @router.patch("/plans/{plan_id}", response_model=schemas.PlanChanged, responses={409: {}, 412: {}})
@@ -96,7 +101,10 @@ def archive_plan(plan_id: IdPath, actor: Principal, session: DB):
 
 @router.get("/plans/{plan_id}/versions", response_model=list[schemas.PlanOut])
 async def plan_versions(plan_id: IdPath, request: Request, actor: Principal, session: DB):
-    return json_with_etag(request, [present.plan_out(p) for p in plans.plan_versions(session, actor, plan_id)])
+    return await on_db(
+        session,
+        lambda: json_with_etag(request, [present.plan_out(p) for p in plans.plan_versions(session, actor, plan_id)]),
+    )
 
 
 @router.get("/plans/{plan_id}/diff")
@@ -110,11 +118,15 @@ async def diff_plan(
     ] = None,
 ):
     """What changes from `against` (default: this plan's previous version) to this plan, edit by edit."""
-    plan = plans.get_plan(session, actor, plan_id)
-    other_id = against if against is not None else plan.previous_version_id
-    if other_id is None:
-        raise Conflict(f"plan {plan_id} is a first version; name another plan with ?against=", field="against")
-    return json_with_etag(request, plans.diff_plans(plans.get_plan(session, actor, other_id), plan))
+
+    def answer():
+        plan = plans.get_plan(session, actor, plan_id)
+        other_id = against if against is not None else plan.previous_version_id
+        if other_id is None:
+            raise Conflict(f"plan {plan_id} is a first version; name another plan with ?against=", field="against")
+        return json_with_etag(request, plans.diff_plans(plans.get_plan(session, actor, other_id), plan))
+
+    return await on_db(session, answer)
 
 
 @router.get("/plans/{plan_id}/envelope", responses={404: {}})
@@ -178,12 +190,15 @@ async def plan_results(plan_id: IdPath, request: Request, actor: Principal, sess
 
     from app.store.models import Policy
 
-    plan = plans.get_plan(session, actor, plan_id)
-    evaluations, _ = results.list_evaluations(session, actor, plan_id=plan.id, limit=10_000)
-    policies = session.scalars(select(Policy).where(Policy.plan_id == plan.id).order_by(Policy.id))
-    out = schemas.PlanResults(
-        plan_id=plan.id,
-        evaluations=[present.evaluation_out(e) for e in evaluations],
-        policies=[present.policy_out(p) for p in policies],
-    )
-    return json_with_etag(request, out)
+    def answer():
+        plan = plans.get_plan(session, actor, plan_id)
+        evaluations, _ = results.list_evaluations(session, actor, plan_id=plan.id, limit=10_000)
+        policies = session.scalars(select(Policy).where(Policy.plan_id == plan.id).order_by(Policy.id))
+        out = schemas.PlanResults(
+            plan_id=plan.id,
+            evaluations=[present.evaluation_out(e) for e in evaluations],
+            policies=[present.policy_out(p) for p in policies],
+        )
+        return json_with_etag(request, out)
+
+    return await on_db(session, answer)

@@ -11,7 +11,7 @@ from fastapi.responses import FileResponse, Response
 from sqlalchemy import select
 
 from app.api import present, schemas
-from app.api.deps import DB, Admin, Paging, Principal, json_with_etag, page
+from app.api.deps import DB, Admin, Paging, Principal, json_with_etag, on_db, page
 from app.jobs import submit, sweeps
 from app.planner import plans
 from app.planner.protocol import Run
@@ -31,13 +31,21 @@ async def list_evaluations(
     paging: Paging,
     plan_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
 ):
-    rows, total = results.list_evaluations(session, actor, plan_id=plan_id, limit=paging.limit, offset=paging.offset)
-    return json_with_etag(request, page([present.evaluation_out(e) for e in rows], total, paging))
+    def answer():
+        rows, total = results.list_evaluations(
+            session, actor, plan_id=plan_id, limit=paging.limit, offset=paging.offset
+        )
+        return json_with_etag(request, page([present.evaluation_out(e) for e in rows], total, paging))
+
+    return await on_db(session, answer)
 
 
 @router.get("/evaluations/{evaluation_id}", response_model=schemas.EvaluationOut, tags=["results"])
 async def get_evaluation(evaluation_id: IdPath, request: Request, actor: Principal, session: DB):
-    return json_with_etag(request, present.evaluation_out(results.get_evaluation(session, actor, evaluation_id)))
+    return await on_db(
+        session,
+        lambda: json_with_etag(request, present.evaluation_out(results.get_evaluation(session, actor, evaluation_id))),
+    )
 
 
 @router.get("/evaluations/{evaluation_id}/trajectories", tags=["results"])
@@ -80,7 +88,9 @@ def reproduce_evaluation(evaluation_id: IdPath, actor: Principal, session: DB):
 
 @router.get("/policies/{policy_id}", response_model=schemas.PolicyOut, tags=["results"])
 async def get_policy(policy_id: IdPath, request: Request, actor: Principal, session: DB):
-    return json_with_etag(request, present.policy_out(results.get_policy(session, actor, policy_id)))
+    return await on_db(
+        session, lambda: json_with_etag(request, present.policy_out(results.get_policy(session, actor, policy_id)))
+    )
 
 
 @router.get(
@@ -120,7 +130,7 @@ async def compare(
 ):
     """Per metric: baseline, each plan, delta and percent change, mean ± sd over seeds, and which differences
     exceed the seed-to-seed spread."""
-    table = plans.compare_plans(session, actor, _id_list(plans_, "plans"), baseline)
+    table = await on_db(session, plans.compare_plans, session, actor, _id_list(plans_, "plans"), baseline)
     if format == "csv":
         return Response(
             plans.comparison_csv(table),
@@ -152,7 +162,7 @@ def create_sweep(body: schemas.SweepCreate, actor: Principal, session: DB):
 async def get_sweep(
     sweep_id: IdPath, request: Request, actor: Principal, session: DB, format: Literal["json", "csv"] = "json"
 ):
-    table = sweeps.sweep_table(session, actor, sweep_id)
+    table = await on_db(session, sweeps.sweep_table, session, actor, sweep_id)
     if format == "csv":
         return Response(
             sweeps.sweep_csv(table),
@@ -181,8 +191,12 @@ async def audit_log(
         where.append(AuditEntry.entity_id == entity_id)
     if user_id:
         where.append(AuditEntry.user_id == user_id)
-    total = session.scalar(select(func.count(AuditEntry.id)).where(*where)) or 0
-    rows = session.scalars(
-        select(AuditEntry).where(*where).order_by(AuditEntry.id.desc()).limit(paging.limit).offset(paging.offset)
-    )
-    return page([schemas.AuditOut.model_validate(r) for r in rows], total, paging)
+
+    def answer():
+        total = session.scalar(select(func.count(AuditEntry.id)).where(*where)) or 0
+        rows = session.scalars(
+            select(AuditEntry).where(*where).order_by(AuditEntry.id.desc()).limit(paging.limit).offset(paging.offset)
+        )
+        return page([schemas.AuditOut.model_validate(r) for r in rows], total, paging)
+
+    return await on_db(session, answer)

@@ -13,7 +13,7 @@ from fastapi import Path as PathParam
 from fastapi.responses import FileResponse, JSONResponse
 
 from app.api import present, schemas
-from app.api.deps import DB, Paging, Principal, json_with_etag, page
+from app.api.deps import DB, Paging, Principal, json_with_etag, on_db, page
 from app.jobs import submit
 from app.store import files, results, subjects
 from app.store.errors import NotFound
@@ -32,8 +32,12 @@ async def list_subjects(
     code: Annotated[str | None, Query(max_length=64, description="exact pseudonymous code")] = None,
 ):
     """Your team's subjects and the shared ones (the reference jaw)."""
-    rows, total = subjects.list_subjects(session, actor, code=code, limit=paging.limit, offset=paging.offset)
-    return json_with_etag(request, page([present.subject_out(r) for r in rows], total, paging))
+
+    def answer():
+        rows, total = subjects.list_subjects(session, actor, code=code, limit=paging.limit, offset=paging.offset)
+        return json_with_etag(request, page([present.subject_out(r) for r in rows], total, paging))
+
+    return await on_db(session, answer)
 
 
 @router.post("/subjects/import", status_code=201, response_model=schemas.SubjectImported,
@@ -90,14 +94,17 @@ def _suffix(filename: str) -> str:
 
 @router.get("/subjects/{subject_id}", response_model=schemas.SubjectDetail)
 async def get_subject(subject_id: IdPath, request: Request, actor: Principal, session: DB):
-    row = subjects.get_subject(session, actor, subject_id)
-    detail = schemas.SubjectDetail(
-        **present.subject_out(row).model_dump(),
-        model=json.loads(row.model_json),
-        meshes=subjects.mesh_shas(session, row),
-        readiness=service.readiness(session, actor, row),
-    )
-    return json_with_etag(request, detail)
+    def answer():
+        row = subjects.get_subject(session, actor, subject_id)
+        detail = schemas.SubjectDetail(
+            **present.subject_out(row).model_dump(),
+            model=json.loads(row.model_json),
+            meshes=subjects.mesh_shas(session, row),
+            readiness=service.readiness(session, actor, row),
+        )
+        return json_with_etag(request, detail)
+
+    return await on_db(session, answer)
 
 
 @router.get(

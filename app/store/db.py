@@ -23,6 +23,8 @@ SQLITE_BUSY_TIMEOUT_MS = 30_000
 #: Connections kept open; beyond them the pool opens more rather than make a request wait for one: a
 #: request waiting for a connection that only another waiting request can give back would never finish.
 POOL_SIZE = 10
+#: Connections of the API's asyncio engine for reads on PostgreSQL (requests beyond them wait their turn).
+ASYNC_POOL_SIZE = 16
 
 
 def is_sqlite(engine_or_url) -> bool:
@@ -119,3 +121,25 @@ def session_scope(engine: Engine | None = None, *, read_only: bool = False) -> I
 
 def read_session(engine: Engine | None = None):
     return session_scope(engine, read_only=True)
+
+
+def async_read_engine(engine: Engine):
+    """PostgreSQL: an asyncio engine (psycopg's async connections) on the same database, for the API's reads,
+    so a query's wait on the server lets the event loop serve other requests; SQLite: None (its reads take
+    microseconds and need no network, inline is fastest). The caller owns it: `await engine.dispose()`."""
+    if is_sqlite(engine):
+        return None
+    from sqlalchemy.ext.asyncio import create_async_engine
+
+    # A fixed pool: each GET holds one connection at most, so waiting for one is safe here, and overflow
+    # connections (opened, then closed on return when the pool is full) cost a PostgreSQL backend each.
+    # Autocommit: no BEGIN/ROLLBACK round trips; each SELECT reads its own snapshot, so a page and its total
+    # may straddle a concurrent commit (never see half of one).
+    return create_async_engine(
+        engine.url,
+        isolation_level="AUTOCOMMIT",
+        pool_pre_ping=True,
+        pool_size=ASYNC_POOL_SIZE,
+        max_overflow=0,
+        pool_timeout=30,
+    )
