@@ -15,6 +15,7 @@ import httpx
 import pytest
 from playwright.sync_api import expect
 
+from app.sim.envelope import _shipped_reference_path
 from tests.e2e.conftest import signed_in_context
 
 SEEDS = [0, 1]  # two seeds a side, so the page has a seed spread to judge each difference against
@@ -146,7 +147,8 @@ def test_surgeon_plans_an_edit_retrains_and_compares_with_the_baseline(page, liv
     artifacts.shot(page, "02-subjects")
     page.click("#subjects-table a:text('reference')")
     expect(page.locator("#subject-envelope svg.chart")).to_have_count(3)
-    expect(page.locator("#subject-envelope")).to_contain_text("hull 5285 mm³")
+    shipped_volume = json.loads(_shipped_reference_path().read_text())["hull_volume_mm3"]
+    expect(page.locator("#subject-envelope")).to_contain_text(f"hull {shipped_volume:.0f} mm³")
     artifacts.shot(page, "03-subject")
 
     # a new plan with one edit: first an offset over the 30 mm limit, whose message appears at the edit

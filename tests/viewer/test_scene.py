@@ -75,7 +75,8 @@ def test_signed_in_client_receives_its_subject_scene_and_is_counted_while_connec
         cylinders = wire.names(messages, "CylinderMessage")
         assert {f"/subject/muscle/{name}" for name in MUSCLE_NAMES} == cylinders  # the 24, each clickable
         html = wire.gui_contents(messages)
-        assert "muscle excitation" in html and "reference envelope · 5285 mm³" in html
+        shipped_volume = json.loads(_shipped_reference_path().read_text())["hull_volume_mm3"]
+        assert "muscle excitation" in html and f"reference envelope · {shipped_volume:.0f} mm³" in html
     assert _wait_for_count(live, before) == before
 
 
@@ -115,7 +116,7 @@ def test_plans_view_overlays_each_computed_plan_hull_in_its_own_colour_and_says_
     assert all(0 < h["props"]["opacity"] < 1 for h in hulls.values())
     text = wire.gui_contents(messages)
     expected_volume = hull_of(shrunk, "", (0, 0, 0)).volume_mm3  # 0.8³ of the reference's
-    assert abs(expected_volume / 5285.15 - 0.512) < 0.001
+    assert abs(expected_volume / shipped["hull_volume_mm3"] - 0.512) < 0.001
     assert f"plan {computed['id']}: smaller · {expected_volume:.0f} mm³" in text
     assert f"plan {missing['id']}: &lt;img src=x onerror=alert(1)&gt;: not computed" in text
     assert "<img" not in text  # a plan's name is text, never markup in the viewer's panel
