@@ -120,7 +120,11 @@ def cmd_train(args) -> int:
             edits,
             out=Path(args.out),
             recipe=args.recipe,
-            config_overrides=with_reward_weights(None, args.w_r, args.w_s),
+            config_overrides=with_reward_weights(
+                None if args.endpoint_fraction is None else {"endpoint_fraction": args.endpoint_fraction},
+                args.w_r,
+                args.w_s,
+            ),
             seed=args.seed,
             steps=args.steps,
             minutes=args.minutes,
@@ -206,6 +210,12 @@ def build_parser() -> argparse.ArgumentParser:
     budget.add_argument("--minutes", type=float, help="wall-clock minutes")
     t.add_argument("--w-r", type=float, default=None, help="effort weight (default 0.5)")
     t.add_argument("--w-s", type=float, default=None, help="symmetry weight (default 0)")
+    t.add_argument(
+        "--endpoint-fraction",
+        type=float,
+        default=None,
+        help="share of episodes aimed at an end point exactly (default 0: the paper's sampling)",
+    )
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--recipe", default="shipped", choices=["shipped", "quick", "continuous", "paper"])
     t.add_argument("--checkpoint", help="checkpoint file: written periodically, resumed when it exists")

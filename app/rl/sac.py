@@ -81,6 +81,8 @@ class SACConfig:
     """reward weight of the effort term −w_r·‖muscle tensions in N‖"""
     w_s: float = 0.0
     """reward weight of the asymmetry term −w_s·Σ|e_right − e_left|"""
+    endpoint_fraction: float = 0.0
+    """share of episodes whose target is one of the eight end points exactly (0: the paper's sampling only)"""
 
     # goal relabelling (hindsight), off by default
     relabel_ratio: float = 0.0
@@ -117,6 +119,8 @@ class SACConfig:
             problems.append(f"learning_starts: expected >= 0, got {self.learning_starts!r}")
         if not self.updates_per_step > 0:
             problems.append(f"updates_per_step: expected > 0, got {self.updates_per_step!r}")
+        if not 0 <= self.endpoint_fraction < 1:
+            problems.append(f"endpoint_fraction: expected 0 <= fraction < 1, got {self.endpoint_fraction!r}")
         if not 0 <= self.relabel_ratio < 1:
             problems.append(f"relabel_ratio: expected 0 <= ratio < 1, got {self.relabel_ratio!r}")
         if problems:

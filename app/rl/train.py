@@ -161,6 +161,7 @@ class Trainer:
             w_s=config.w_s,
             max_steps=config.max_episode_steps,
             keep_state_across_episodes=config.keep_state_across_episodes,
+            endpoint_fraction=config.endpoint_fraction,
             scale_observations=False,  # raw into the replay; the networks scale
         )
         first = self.envs.envs[0]

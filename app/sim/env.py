@@ -39,6 +39,8 @@ Targets
     otherwise a uniform convex combination of two end points drawn with replacement. The end points come from
     the *unedited* subject's envelope (``base_subject``), so an edited jaw is asked to reach where the healthy
     one could. ``reset(options={"target_mm": [x, y, z]})`` sets a target instead (subject frame, absolute mm).
+    ``endpoint_fraction`` (default 0, the paper's sampling) sends that share of episodes to one of the eight
+    end points exactly: the extremes (MO, PR) are the rarest and the hardest targets under the paper's scheme.
 
 Initial state
     Without ``keep_state_across_episodes`` every reset puts the jaw at ICP (MuJoCo's qpos0) at rest with
@@ -183,9 +185,12 @@ def envelope_endpoints_mm(base_subject: Subject) -> dict[str, np.ndarray]:
     return dict(envelope_for(base_subject).endpoints_mm)
 
 
-def sample_target_mm(rng: np.random.Generator, endpoints: np.ndarray) -> np.ndarray:
-    """A target inside the end points' convex hull, drawn as in Abdi et al. 2020 (see module docstring)."""
+def sample_target_mm(rng: np.random.Generator, endpoints: np.ndarray, endpoint_fraction: float = 0.0) -> np.ndarray:
+    """A target inside the end points' convex hull, drawn as in Abdi et al. 2020 (see module docstring); with
+    probability `endpoint_fraction` one of the end points itself (no extra draw when 0: the paper's stream)."""
     n = len(endpoints)
+    if endpoint_fraction > 0 and rng.random() < endpoint_fraction:
+        return endpoints[rng.integers(n)].copy()
     if rng.random() < 0.5:
         weights = rng.dirichlet(np.ones(n))
         return weights @ endpoints
@@ -225,6 +230,7 @@ class JawReachEnv(gymnasium.Env):
         keep_state_across_episodes: bool = False,
         scale_observations: bool = False,
         initial_excitation: Sequence[float] | np.ndarray | None = None,
+        endpoint_fraction: float = 0.0,
         seed: int | None = None,
     ):
         if subject is None:
@@ -251,6 +257,9 @@ class JawReachEnv(gymnasium.Env):
         if e0.shape != (N_MUSCLES,) or not np.all((e0 >= 0) & (e0 <= 1)):
             raise EnvError(f"initial_excitation: expected {N_MUSCLES} values in [0, 1] (MUSCLE_NAMES order)")
         self.initial_excitation = e0.copy()
+        if not (math.isfinite(endpoint_fraction) and 0.0 <= endpoint_fraction < 1.0):
+            raise EnvError(f"endpoint_fraction: expected 0 <= fraction < 1, got {endpoint_fraction!r}")
+        self.endpoint_fraction = float(endpoint_fraction)
 
         self.physics = JawPhysics(subject)
         self._model, self._data = self.physics.model, self.physics.data
@@ -316,7 +325,7 @@ class JawReachEnv(gymnasium.Env):
 
     # -- internals (shared with the vector env) -----------------------------------------------------------
     def _sample_target(self) -> np.ndarray:
-        return sample_target_mm(self.np_random, self.endpoints_mm)
+        return sample_target_mm(self.np_random, self.endpoints_mm, self.endpoint_fraction)
 
     def _distance(self) -> float:
         return float(np.linalg.norm(self.physics.incisor_mm() - self._target_mm))

@@ -326,6 +326,22 @@ def test_target_sampling_mixes_dirichlet_and_pairwise_draws(endpoints):
     assert 150 < on_segment < 250  # half of 400, within ±5 sigma
 
 
+def test_endpoint_fraction_sends_that_share_of_targets_to_the_end_points_and_zero_keeps_the_papers_stream(endpoints):
+    points = np.array([endpoints[n] for n in ENDPOINT_NAMES])
+    draws = [sample_target_mm(np.random.default_rng(1), points, 0.0) for _ in range(3)]
+    paper = sample_target_mm(np.random.default_rng(1), points)
+    assert all(np.array_equal(d, paper) for d in draws)  # fraction 0 draws nothing extra
+    rng = np.random.default_rng(0)
+    targets = np.array([sample_target_mm(rng, points, 0.25) for _ in range(800)])
+    exact = np.array([np.min(np.linalg.norm(points - t, axis=1)) < 1e-12 for t in targets])
+    # 25 % by the option, plus the pairwise draws that pick one end point twice (0.75 · 0.5 · 1/8 ≈ 5 %)
+    assert 0.2 < exact.mean() < 0.36
+    hits = {n: int(np.sum(np.linalg.norm(targets - points[i], axis=1) < 1e-12)) for i, n in enumerate(ENDPOINT_NAMES)}
+    assert min(hits.values()) >= 10  # every end point, MO and PR included
+    with pytest.raises(EnvError, match="endpoint_fraction"):
+        make(endpoints, endpoint_fraction=1.0)
+
+
 def test_an_edited_jaw_is_simulated_while_targets_stay_the_unedited_ones(endpoints):
     base = reference_subject()
     edited = base.with_muscle(replace(base.muscle("rsm"), removed=True))
