@@ -11,6 +11,7 @@ from the measurements in benchmarks/train_to_accuracy.py; the reasons are in its
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
@@ -84,6 +85,17 @@ class SACConfig:
     endpoint_fraction: float = 0.0
     """share of episodes whose target is one of the eight end points exactly (0: the paper's sampling only)"""
 
+    # warm starts (app.rl.train: init_from; not in the paper, which trained every brain from scratch)
+    warm_start_anchor: float = 10.0
+    """weight of a behaviour-cloning term that pulls a warm-started actor's mean action toward its source
+    brain's: actor loss += weight · mean|Q| · ‖a_mean − a_source‖² (action units, summed over the muscles;
+    mean|Q| makes the weight independent of the reward's scale, as in TD3+BC). Without it a warm start from
+    the baseline fell from 0.5 to 9–11 mm median within ~1k actor updates (critics fitted to one policy's
+    narrow data point the actor the wrong way); 0.1 did not stop that, 1 halved it, 10 held the brain
+    (README, "Warm starts"). 0 = no anchor"""
+    warm_start_anchor_updates: int = 20_000
+    """run updates (counted from the actor's release) over which the anchor's weight fades linearly to zero"""
+
     # goal relabelling (hindsight), off by default
     relabel_ratio: float = 0.0
     """fraction of each batch whose target is replaced by the point the incisor reached at the end of that
@@ -121,6 +133,12 @@ class SACConfig:
             problems.append(f"updates_per_step: expected > 0, got {self.updates_per_step!r}")
         if not 0 <= self.endpoint_fraction < 1:
             problems.append(f"endpoint_fraction: expected 0 <= fraction < 1, got {self.endpoint_fraction!r}")
+        if not (math.isfinite(self.warm_start_anchor) and self.warm_start_anchor >= 0):
+            problems.append(f"warm_start_anchor: expected a finite weight >= 0, got {self.warm_start_anchor!r}")
+        if int(self.warm_start_anchor_updates) != self.warm_start_anchor_updates or self.warm_start_anchor_updates < 0:
+            problems.append(
+                f"warm_start_anchor_updates: expected a whole number >= 0, got {self.warm_start_anchor_updates!r}"
+            )
         if not 0 <= self.relabel_ratio < 1:
             problems.append(f"relabel_ratio: expected 0 <= ratio < 1, got {self.relabel_ratio!r}")
         if problems:
@@ -234,15 +252,19 @@ class Actor(nn.Module):
 
     def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """A reparameterised action (gradients flow through it) and its log-density in the action box."""
-        mean, log_std = self(obs)
+        return self.sample_from(*self(obs))
+
+    def sample_from(self, mean: torch.Tensor, log_std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         pre_tanh = mean + log_std.exp() * torch.randn_like(mean)
-        action = torch.tanh(pre_tanh) * self.action_scale + self.action_bias
-        return action, squashed_gaussian_log_prob(pre_tanh, mean, log_std, self.action_scale)
+        return self.squash(pre_tanh), squashed_gaussian_log_prob(pre_tanh, mean, log_std, self.action_scale)
+
+    def squash(self, pre_tanh: torch.Tensor) -> torch.Tensor:
+        """Pre-tanh values → actions in the box."""
+        return torch.tanh(pre_tanh) * self.action_scale + self.action_bias
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
         """The action used at inference: the squashed distribution's mode taken as tanh(mean)."""
-        mean, _ = self(obs)
-        return torch.tanh(mean) * self.action_scale + self.action_bias
+        return self.squash(self(obs)[0])
 
 
 def squashed_gaussian_log_prob(
@@ -335,6 +357,11 @@ class SAC:
         self.log_alpha = torch.tensor(math.log(max(config.alpha, 1e-12)), device=self.device, requires_grad=True)
         self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=lr, foreach=True) if config.autotune else None
         self.updates = 0
+        self.anchor: Actor | None = None  # a frozen copy of a warm start's source actor (set_anchor)
+
+    def set_anchor(self) -> None:
+        """Freeze a copy of the current actor as the behaviour-cloning anchor of `update(anchor_weight=…)`."""
+        self.anchor = copy.deepcopy(self.actor).requires_grad_(False)
 
     @property
     def alpha(self) -> torch.Tensor:
@@ -350,10 +377,11 @@ class SAC:
         a = self.actor.deterministic(o) if deterministic else self.actor.sample(o)[0]
         return a.cpu().numpy()
 
-    def update(self, batch: Batch, update_actor: bool = True) -> UpdateInfo:
+    def update(self, batch: Batch, update_actor: bool = True, anchor_weight: float = 0.0) -> UpdateInfo:
         """One SAC update: critics on the soft Bellman target, then the actor (and α), then the targets.
 
-        update_actor=False trains only the critics (a warm-started actor waiting for fresh critics)."""
+        update_actor=False trains only the critics (a warm-started actor waiting for fresh critics).
+        anchor_weight > 0 (with an anchor set) adds the behaviour-cloning term of `warm_start_anchor`."""
         cfg = self.config
         lr = learning_rate_at(cfg, self.updates)
         for optimizer in self._optimizers():
@@ -376,9 +404,17 @@ class SAC:
         self.critic_optimizer.step()
 
         # actor: minimise E[α log π(a|s) − min_i Q_i(s, a)],  a ~ π(·|s) reparameterised
-        actions, log_prob = self.actor.sample(batch.obs)
+        mean, log_std = self.actor(batch.obs)
+        actions, log_prob = self.actor.sample_from(mean, log_std)
         q_pi = torch.min(self.qf1(batch.obs, actions), self.qf2(batch.obs, actions))
         actor_loss = (alpha * log_prob - q_pi).mean()
+        anchor_loss = None
+        if anchor_weight > 0 and self.anchor is not None:
+            # TD3+BC's pull toward known-good actions, on the mean action (the entropy term keeps the spread)
+            with torch.no_grad():
+                source = self.anchor.deterministic(batch.obs)
+            anchor_loss = ((self.actor.squash(mean) - source) ** 2).sum(dim=-1).mean()
+            actor_loss = actor_loss + anchor_weight * q_pi.detach().abs().mean() * anchor_loss
         if update_actor:
             self.actor_optimizer.zero_grad(set_to_none=True)
             actor_loss.backward()
@@ -400,6 +436,7 @@ class SAC:
             alpha=alpha,
             entropy=-log_prob.detach().mean(),
             q_mean=q1.detach().mean(),
+            extra={} if anchor_loss is None else {"anchor_loss": anchor_loss.detach()},
         )
 
     # -- state for checkpoints and warm starts ---------------------------------------------------------------
@@ -420,6 +457,8 @@ class SAC:
         if self.alpha_optimizer is not None:
             state["alpha_optimizer"] = self.alpha_optimizer.state_dict()
         state["updates"] = self.updates
+        if self.anchor is not None:
+            state["anchor"] = self.anchor.state_dict()
         return state
 
     def load_networks(self, state: dict[str, Any]) -> None:
@@ -440,3 +479,6 @@ class SAC:
         if self.alpha_optimizer is not None and "alpha_optimizer" in state:
             self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
         self.updates = int(state["updates"])
+        if "anchor" in state:
+            self.set_anchor()
+            self.anchor.load_state_dict(state["anchor"])

@@ -15,7 +15,9 @@
   count (a converged brain adapts at the floor rate); the replay buffer starts empty (old transitions obey the
   old body's dynamics) and the first ``learning_starts`` steps use the loaded actor's own sampled actions, not
   uniform noise. From an actor-only policy file the critics start fresh and the actor is held fixed for
-  ``warm_start_critic_updates`` updates while they learn its values.
+  ``WARM_START_CRITIC_UPDATES`` updates while they learn its values. Once it trains, a behaviour-cloning anchor
+  (``config.warm_start_anchor``, fading over ``warm_start_anchor_updates``) pulls its mean action toward the
+  source brain's, so critics that have seen only one policy's data cannot talk it out of what it knew.
 
 Observations enter the replay raw (mm, mm/s); the networks apply the config's scaling, so relabelled targets
 and stored transitions stay in env units.
@@ -244,8 +246,19 @@ class Trainer:
             next_obs=torch.from_numpy(transitions.next_obs).to(dev),
             terminations=torch.from_numpy(transitions.terminations).to(dev),
         )
-        self.last_update = self.agent.update(batch, update_actor=self.updates >= self.actor_frozen_until)
+        self.last_update = self.agent.update(
+            batch, update_actor=self.updates >= self.actor_frozen_until, anchor_weight=self.anchor_weight()
+        )
         self.updates += 1
+
+    def anchor_weight(self) -> float:
+        """The warm start's behaviour-cloning weight for the next update: config.warm_start_anchor once the actor
+        is released, fading linearly to 0 over config.warm_start_anchor_updates; 0 for a run from scratch."""
+        cfg = self.config
+        released = self.updates - self.actor_frozen_until
+        if not self.warm_started or released < 0 or released >= cfg.warm_start_anchor_updates:
+            return 0.0
+        return cfg.warm_start_anchor * (1.0 - released / cfg.warm_start_anchor_updates)
 
     def _relabelled_reward(self, distance_mm, forces_n, excitations) -> np.ndarray:
         w_u, w_r, w_s = self._reward_weights
@@ -378,6 +391,7 @@ class Trainer:
                 raise TrainError(f"init_from: {path}: its actor does not fit this config ({exc})") from exc
             self.agent.updates = int(meta.get("lifetime_updates", meta.get("updates", 0)))
             self.actor_frozen_until = WARM_START_CRITIC_UPDATES
+        self.agent.set_anchor()
         self.warm_started = True
         self.lineage = [*meta.get("lineage", []), _lineage_entry(path, meta)]
 

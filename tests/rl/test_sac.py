@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -185,6 +186,39 @@ def test_critic_only_updates_leave_the_actor_alone():
     before = [p.detach().clone() for p in agent.actor.parameters()]
     agent.update(random_batch(), update_actor=False)
     assert all(torch.equal(a, b) for a, b in zip(before, agent.actor.parameters(), strict=True))
+
+
+def test_the_warm_start_anchor_adds_weight_times_mean_abs_q_times_the_squared_action_gap():
+    agent = small_agent()
+    agent.set_anchor()
+    with torch.no_grad():  # a source brain that differs from the actor
+        for p in agent.anchor.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    batch = random_batch()
+    gap = ((agent.actor.deterministic(batch.obs) - agent.anchor.deterministic(batch.obs)) ** 2).sum(-1).mean()
+    losses = {}
+    for weight in (0.0, 1.0, 2.0):
+        clone = copy.deepcopy(agent)
+        torch.manual_seed(7)
+        info = clone.update(batch, anchor_weight=weight)
+        losses[weight] = float(info.actor_loss)
+        if weight:
+            torch.testing.assert_close(info.extra["anchor_loss"], gap.detach())
+    assert losses[1.0] > losses[0.0]
+    assert losses[2.0] - losses[0.0] == pytest.approx(2 * (losses[1.0] - losses[0.0]), rel=1e-4)
+
+
+def test_the_anchor_holds_the_actor_near_its_source():
+    drift = {}
+    for weight in (0.0, 10_000.0):  # this box is 0.2 wide: squared gaps are ~25× smaller than in the jaw's [0, 1]
+        agent = small_agent()
+        agent.set_anchor()
+        for seed in range(40):
+            agent.update(random_batch(seed=seed), anchor_weight=weight)
+        probe = random_batch(n=64, seed=99).obs
+        drift[weight] = float((agent.actor.deterministic(probe) - agent.anchor.deterministic(probe)).abs().max())
+    assert drift[0.0] > 0.01  # unanchored, the actor moves (the box is ±0.1 wide)
+    assert drift[10_000.0] < 0.3 * drift[0.0]
 
 
 def test_autotune_moves_alpha_and_fixed_alpha_stays():

@@ -181,6 +181,35 @@ def test_warm_start_from_an_actor_only_policy_holds_the_actor_while_fresh_critic
     np.testing.assert_array_equal(trainer.policy().act(probe), result.policy.act(probe))
 
 
+def test_a_warm_start_anchors_the_actor_to_its_source_and_the_pull_fades(tmp_path):
+    path = train(TINY, total_steps=80).policy.save(tmp_path / "brain.pt")
+    config = SACConfig(**{**TINY.to_dict(), "warm_start_anchor": 4.0, "warm_start_anchor_updates": 100})
+    scratch = make_trainer(config)
+    assert scratch.agent.anchor is None and scratch.anchor_weight() == 0.0
+    trainer = make_trainer(config)
+    trainer.warm_start(path)
+    probe = np.random.default_rng(0).normal(0, 5, (4, 33)).astype(np.float32)
+    anchor = Policy(trainer.agent.anchor, dict(trainer.policy().metadata))
+    np.testing.assert_array_equal(anchor.act(probe), trainer.policy().act(probe))
+    weights = {}
+    for updates in (0, WARM_START_CRITIC_UPDATES, WARM_START_CRITIC_UPDATES + 50, WARM_START_CRITIC_UPDATES + 100):
+        trainer.updates = updates
+        weights[updates] = trainer.anchor_weight()
+    assert list(weights.values()) == [0.0, 4.0, 2.0, 0.0]  # held actor: no pull; released: full, fading to none
+
+
+def test_resuming_a_warm_started_anchored_run_is_bit_exact(tmp_path):
+    source = tmp_path / "pre-op.pt"
+    train(TINY, total_steps=200, checkpoint_path=source)
+    config = SACConfig(**{**TINY.to_dict(), "warm_start_anchor": 4.0, "warm_start_anchor_updates": 1_000})
+    straight, split = tmp_path / "straight.pt", tmp_path / "split.pt"
+    train(config, total_steps=300, seed=2, init_from=source, checkpoint_path=straight)
+    train(config, total_steps=150, seed=2, init_from=source, checkpoint_path=split)
+    train(config, total_steps=300, seed=2, init_from=source, checkpoint_path=split)
+    assert "anchor" in torch.load(split, weights_only=True)["agent"]
+    assert_checkpoints_identical(straight, split)
+
+
 def test_warm_start_refuses_a_differently_shaped_brain(tmp_path):
     path = train(TINY, total_steps=80).policy.save(tmp_path / "brain.pt")
     with pytest.raises(TrainError, match="hidden"):
