@@ -132,6 +132,7 @@ def cmd_train(args) -> int:
             progress=_progress_bar(args.steps, args.minutes),
             checkpoint_path=Path(args.checkpoint) if args.checkpoint else None,
             evaluate_every_steps=args.evaluate_every,
+            select=args.select,
         )
     except TrainError as exc:
         raise CliError(str(exc)) from exc
@@ -220,6 +221,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--recipe", default="shipped", choices=["shipped", "quick", "continuous", "paper"])
     t.add_argument("--checkpoint", help="checkpoint file: written periodically, resumed when it exists")
     t.add_argument("--evaluate-every", type=int, default=25_000, help="env steps between protocol evaluations")
+    t.add_argument(
+        "--select",
+        default="median",
+        choices=["median", "mean"],
+        help="keep the checkpoint with the lowest protocol median (default) or mean final distance",
+    )
     t.add_argument("--out", required=True, help="policy file to write (its card goes beside it as .json)")
     t.set_defaults(func=cmd_train)
 

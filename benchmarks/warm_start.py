@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from app.planner.training import BASELINE_POLICY, protocol_median_error
+from app.planner.training import BASELINE_POLICY, protocol_error
 from app.rl.sac import shipped_recipe
 from app.rl.train import train
 from app.sim.edits import apply_edits, parse_plan
@@ -29,7 +29,7 @@ def run(label: str, init_from, minutes: float, seed: int, eval_every: int, plan:
     base = reference_subject()
     edits = parse_plan(PLANS[plan])
     subject = apply_edits(base, edits)
-    score = protocol_median_error(subject, base, edits)
+    score = protocol_error(subject, base, edits)
     t0 = time.perf_counter()
     reached: dict[float, tuple[float, int]] = {}
     history = []

@@ -89,7 +89,12 @@ def test_train_then_evaluate_round_trip(tmp_path):
 
 def test_evaluate_on_custom_targets_reports_each_one(tmp_path):
     out = tmp_path / "brain.pt"
-    assert posselt("train", "--steps", "300", "--evaluate-every", "300", "--out", str(out)).returncode == 0
+    trained = posselt("train", "--steps", "300", "--evaluate-every", "150", "--select", "mean", "--out", str(out))
+    assert trained.returncode == 0, trained.stderr
+    card = json.loads(out.with_suffix(".json").read_text())
+    assert card["selected_by"] == "mean_error_mm"
+    kept = min(e["mean_error_mm"] for e in card["training"]["evaluations"])
+    assert card["metrics"]["mean_error_mm"] == pytest.approx(kept, abs=1e-3)  # the best by mean was kept
     icp = reference_subject().incisor_mm
     targets = tmp_path / "targets.json"
     targets.write_text(json.dumps([[icp[0], icp[1], icp[2] - 5], [icp[0], icp[1], icp[2] - 10]]))

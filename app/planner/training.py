@@ -42,11 +42,21 @@ def baseline_policy_path(subject: Subject) -> Path:
     return BASELINE_POLICY
 
 
-def protocol_median_error(subject: Subject, base_subject: Subject, edits: Sequence[Edit]) -> Callable[[Policy], float]:
-    """The checkpoint-selection score: the protocol's median final distance (mm) on the edited jaw."""
+#: What a run's checkpoints can be selected by: the protocol's median (the default) or mean final distance.
+#: The median ignores a few bad targets (the extremes); the mean (1 / accuracy) counts them.
+SELECTION_METRICS = {"median": "median_error_mm", "mean": "mean_error_mm"}
+
+
+def protocol_error(
+    subject: Subject, base_subject: Subject, edits: Sequence[Edit], select: str = "median"
+) -> Callable[[Policy], float]:
+    """The checkpoint-selection score: the protocol's median (or mean) final distance (mm) on the edited jaw."""
+    if select not in SELECTION_METRICS:
+        raise TrainingError(f"select: expected one of {', '.join(SELECTION_METRICS)}, got {select!r}")
+    key = SELECTION_METRICS[select]
 
     def score(policy: Policy) -> float:
-        return float(run_protocol(policy, subject=base_subject, edits=edits).metrics["median_error_mm"])
+        return float(run_protocol(policy, subject=base_subject, edits=edits).metrics[key])
 
     return score
 
@@ -73,9 +83,12 @@ def train_plan(
     progress: Callable[[TrainProgress], bool | None] | None = None,
     checkpoint_path: Path | None = None,
     evaluate_every_steps: int = 25_000,
+    select: str = "median",
 ) -> TrainedPlan:
     """Train (or warm-start) a brain for `base_subject` + `edits`, keep the best protocol checkpoint at `out`
     and write its card (config, training time, model hash, metrics) beside it as `out` with `.json`."""
+    if select not in SELECTION_METRICS:
+        raise TrainingError(f"select: expected one of {', '.join(SELECTION_METRICS)}, got {select!r}")
     if recipe not in RECIPES:
         raise TrainingError(f"recipe: unknown recipe {recipe!r}; known: {', '.join(RECIPES)}")
     if steps is None and minutes is None:
@@ -101,7 +114,7 @@ def train_plan(
         minutes=minutes,
         seed=seed,
         progress=progress,
-        evaluate=protocol_median_error(subject, base_subject, edits),
+        evaluate=protocol_error(subject, base_subject, edits, select),
         evaluate_every_steps=evaluate_every_steps,
         checkpoint_path=checkpoint_path,
     )
@@ -129,6 +142,7 @@ def train_plan(
         "config": config.to_dict(),
         "seed": seed,
         "init_from": str(init_from) if init_from else None,
+        "selected_by": SELECTION_METRICS[select],
         "training": {
             "steps": result.steps,
             "updates": result.updates,
@@ -136,7 +150,7 @@ def train_plan(
             "seconds": round(result.elapsed_s, 1),
             "wall_seconds_with_evaluations": round(time.perf_counter() - t0, 1),
             "evaluations": [
-                {"steps": e.steps, "seconds": round(e.elapsed_s, 1), "median_error_mm": round(e.score, 3)}
+                {"steps": e.steps, "seconds": round(e.elapsed_s, 1), SELECTION_METRICS[select]: round(e.score, 3)}
                 for e in result.evaluations
             ],
         },
