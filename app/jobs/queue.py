@@ -24,6 +24,7 @@ from app.store.audit import Actor
 from app.store.db import is_sqlite, session_scope
 from app.store.errors import Conflict, NotFound
 from app.store.models import TERMINAL_JOB_STATES, Job, JobLog, utcnow
+from app.store.paging import page_of
 
 MAX_LOG_CHARS = 4000
 
@@ -121,9 +122,7 @@ def list_jobs(
     for column, value in ((Job.state, state), (Job.kind, kind), (Job.plan_id, plan_id), (Job.sweep_id, sweep_id)):
         if value is not None:
             where.append(column == value)
-    total = session.scalar(select(func.count(Job.id)).where(*where)) or 0
-    rows = session.scalars(select(Job).where(*where).order_by(Job.id.desc()).limit(limit).offset(offset))
-    return list(rows), total
+    return page_of(session, Job, where, [Job.id.desc()], limit=limit, offset=offset)
 
 
 def job_logs(session: Session, actor: Actor, job_id: int, *, after_id: int = 0, limit: int = 500) -> list[JobLog]:

@@ -14,13 +14,14 @@ from datetime import timedelta
 
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.store import audit
 from app.store.audit import Actor
 from app.store.errors import AuthError, Conflict, Forbidden, InvalidInput, NotFound
 from app.store.models import ROLES, SCOPES, ApiToken, Team, User, WebSession, utcnow
+from app.store.paging import page_of
 
 TOKEN_PREFIX = "pst_"
 MIN_PASSWORD_LENGTH = 10
@@ -154,9 +155,7 @@ def find_user(session: Session, username: str) -> User:
 
 def list_users(session: Session, actor: Actor, *, limit: int = 50, offset: int = 0) -> tuple[list[User], int]:
     _require_admin(actor)
-    total = session.scalar(select(func.count(User.id))) or 0
-    rows = session.scalars(select(User).order_by(User.id).limit(limit).offset(offset))
-    return list(rows), total
+    return page_of(session, User, [], [User.id], limit=limit, offset=offset)
 
 
 def update_user(

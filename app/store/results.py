@@ -19,7 +19,7 @@ import gzip
 import json
 from pathlib import Path
 
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.store import audit, files
@@ -27,6 +27,7 @@ from app.store.access import team_visible
 from app.store.audit import Actor
 from app.store.errors import InvalidInput, NotFound
 from app.store.models import Envelope, Evaluation, Job, Policy
+from app.store.paging import page_of
 
 TRAJECTORIES_MEDIA_TYPE = "application/json+gzip"
 POLICY_MEDIA_TYPE = "application/x-pytorch"
@@ -178,9 +179,7 @@ def list_evaluations(
     where = [team_visible(actor, Evaluation.team_id, shared=True)]
     if plan_id is not None:
         where.append(Evaluation.plan_id == plan_id)
-    total = session.scalar(select(func.count(Evaluation.id)).where(*where)) or 0
-    rows = session.scalars(select(Evaluation).where(*where).order_by(Evaluation.id).limit(limit).offset(offset))
-    return list(rows), total
+    return page_of(session, Evaluation, where, [Evaluation.id], limit=limit, offset=offset)
 
 
 def load_trajectories(evaluation: Evaluation) -> dict:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.sim.anatomy import Subject as SubjectModel
@@ -18,6 +18,7 @@ from app.store.access import team_visible
 from app.store.audit import Actor
 from app.store.errors import NotFound
 from app.store.models import Subject, SubjectMesh
+from app.store.paging import page_of
 
 REFERENCE_CODE = "reference"
 
@@ -68,9 +69,7 @@ def list_subjects(
     where = [team_visible(actor, Subject.team_id, shared=True)]
     if code:
         where.append(Subject.code == code)
-    total = session.scalar(select(func.count(Subject.id)).where(*where)) or 0
-    rows = session.scalars(select(Subject).where(*where).order_by(Subject.id).limit(limit).offset(offset))
-    return list(rows), total
+    return page_of(session, Subject, where, [Subject.id], limit=limit, offset=offset)
 
 
 def get_subject(session: Session, actor: Actor, subject_id: int) -> Subject:
