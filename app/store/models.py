@@ -184,7 +184,8 @@ class Plan(Base):
     created_by: Mapped[int | None] = mapped_column(ForeignKey("users.id"))
     created_at: Mapped[datetime] = _created()
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
-    subject: Mapped[Subject] = relationship(lazy="joined")
+    # loaded when asked for: a plan query need not carry its subject's model JSON (kilobytes) on every row
+    subject: Mapped[Subject] = relationship()
 
 
 class Sweep(Base):
