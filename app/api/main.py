@@ -12,6 +12,7 @@ from contextlib import asynccontextmanager
 from fastapi import APIRouter, FastAPI, Request
 from fastapi.responses import JSONResponse
 from sqlalchemy import text
+from sqlalchemy.exc import DBAPIError
 
 import app as app_package
 from app.api import accounts, errors, jobs, plans, results, schemas, subjects, viewer
@@ -81,8 +82,14 @@ def create_app(
         query = text("SELECT version_num FROM alembic_version")
         try:
             if (async_engine := request.app.state.async_engine) is not None:
-                async with async_engine.connect() as conn:
-                    revision = (await conn.execute(query)).scalar()
+                try:
+                    async with async_engine.connect() as conn:
+                        revision = (await conn.execute(query)).scalar()
+                except DBAPIError as exc:  # a pooled connection the server dropped (no pre-ping): once more
+                    if not exc.connection_invalidated:
+                        raise
+                    async with async_engine.connect() as conn:
+                        revision = (await conn.execute(query)).scalar()
             else:
                 with read_session(engine) as session:
                     revision = session.execute(query).scalar()

@@ -133,12 +133,13 @@ def async_read_engine(engine: Engine):
 
     # A fixed pool: each GET holds one connection at most, so waiting for one is safe here, and overflow
     # connections (opened, then closed on return when the pool is full) cost a PostgreSQL backend each.
-    # Autocommit: no BEGIN/ROLLBACK round trips; each SELECT reads its own snapshot, so a page and its total
-    # may straddle a concurrent commit (never see half of one).
+    # Autocommit: no BEGIN/ROLLBACK round trips; each SELECT reads its own snapshot.
+    # No pre-ping: it is a round trip of its own on every checkout (a quarter of a GET's); a connection the
+    # server dropped fails its first query instead, which invalidates the pool's older connections, and the
+    # API asks again once on a fresh one (`deps.on_db`: reads only).
     return create_async_engine(
         engine.url,
         isolation_level="AUTOCOMMIT",
-        pool_pre_ping=True,
         pool_size=ASYNC_POOL_SIZE,
         max_overflow=0,
         pool_timeout=30,

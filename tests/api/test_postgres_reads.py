@@ -86,3 +86,24 @@ def test_sqlite_reads_stay_inline_and_writes_stay_synchronous(tmp_path, pg_url):
         assert made.status_code == 201
         assert client.get(f"/api/v1/plans/{made.json()['id']}", headers=headers).json()["name"] == "p"
     assert client.app.state.async_engine is None  # disposed with the app
+
+
+def test_a_read_on_a_connection_the_server_dropped_is_asked_again_on_a_fresh_one(pg_url):
+    """The bridge's pool does not ping before each checkout (a round trip per GET); after a database restart
+    or an idle timeout the first query on a dead connection fails, and the read is retried once instead."""
+    from fastapi.testclient import TestClient
+
+    _, _, token = add_user(get_engine(pg_url), "dora")
+    headers = {"Authorization": f"Bearer {token}"}
+    with TestClient(create_app(pg_url, auth_cache_s=0)) as client:
+        assert client.get("/api/v1/jobs", headers=headers).status_code == 200
+        assert client.get("/api/v1/health").status_code == 200
+        for path, auth in (("/api/v1/jobs", headers), ("/api/v1/health", {})):
+            with psycopg.connect(pg_url.replace("postgresql+psycopg://", "postgresql://", 1), autocommit=True) as c:
+                killed = c.execute(
+                    "SELECT count(pg_terminate_backend(pid)) FROM pg_stat_activity"
+                    " WHERE datname = current_database() AND pid <> pg_backend_pid()"
+                ).fetchone()[0]
+            assert killed >= 1  # the API's pooled connection among them
+            r = client.get(path, headers=auth)
+            assert r.status_code == 200, r.text
