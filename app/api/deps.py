@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import inspect
+import logging
 import time
 from collections.abc import AsyncIterator, Callable
 from typing import Annotated, TypeVar
@@ -12,6 +13,7 @@ from typing import Annotated, TypeVar
 import pydantic_core
 from fastapi import Depends, Query, Request
 from fastapi.responses import Response
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.ext.asyncio import AsyncSession
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
@@ -25,6 +27,7 @@ from app.store.models import utcnow
 SESSION_COOKIE = "posselt_session"
 CSRF_HEADER = "x-csrf-token"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+log = logging.getLogger("posselt.api")
 
 
 _ASYNC = "posselt.async_session"  # Session.info key: the AsyncSession whose sync facade this session is
@@ -73,11 +76,22 @@ def _runs_on_event_loop(request: Request) -> bool:
 async def on_db(session: Session, fn: Callable[..., T], *args, **kwargs) -> T:
     """Run synchronous store code that uses a GET request's `session`: inline on SQLite, in the asyncio
     bridge's greenlet on PostgreSQL (any ORM query outside it would fail there with MissingGreenlet). Build the
-    whole response inside `fn`, so that lazy loads happen inside too."""
+    whole response inside `fn`, so that lazy loads happen inside too.
+
+    The bridge's pool does not ping a connection before lending it (a round trip per request): when the server
+    has dropped it (a restart, an idle timeout) the first query fails, SQLAlchemy invalidates it and the pool's
+    older connections, and `fn` (reads only: asking twice is harmless) runs once more on a fresh one."""
     bridge: AsyncSession | None = session.info.get(_ASYNC)
     if bridge is None:
         return fn(*args, **kwargs)
-    return await bridge.run_sync(lambda _sync_session: fn(*args, **kwargs))
+    try:
+        return await bridge.run_sync(lambda _sync_session: fn(*args, **kwargs))
+    except DBAPIError as exc:
+        if not exc.connection_invalidated:
+            raise
+        log.warning("database connection lost (%s); asking again on a new one", type(exc.orig).__name__)
+        await bridge.rollback()  # hands the dead connection back; the next query checks out a live one
+        return await bridge.run_sync(lambda _sync_session: fn(*args, **kwargs))
 
 
 DB = Annotated[Session, Depends(db_session, scope="function")]
@@ -87,6 +101,9 @@ async def current_actor(request: Request, session: DB) -> Actor:
     """Who is calling: a bearer token (batch scripts) or a session cookie (browser, with the CSRF header on
     every state change). Everything but /health and /auth/login needs one."""
     if request.method in SAFE_METHODS:  # a read never waits for a lock: inline (SQLite) or bridged (PostgreSQL)
+        cached = _cached_token_actor(request)  # no hop into the bridge when the token was just looked up
+        if cached is not None:
+            return _checked_scope(request, cached)
         return await on_db(session, _authenticate, request, session)
     return await run_in_threadpool(_authenticate, request, session)  # a write's BEGIN IMMEDIATE may wait
 
@@ -123,15 +140,29 @@ class ActorCache:
         self._entries.clear()
 
 
-def _authenticate(request: Request, session: Session) -> Actor:
+def _bearer_token(request: Request) -> str | None:
     header = request.headers.get("authorization")
-    if header:
-        scheme, _, token = header.partition(" ")
-        if scheme.lower() != "bearer" or not token:
-            raise AuthError("Authorization: expected 'Bearer <token>'")
-        token = token.strip()
+    if not header:
+        return None
+    scheme, _, token = header.partition(" ")
+    if scheme.lower() != "bearer" or not token:
+        raise AuthError("Authorization: expected 'Bearer <token>'")
+    return token.strip()
+
+
+def _cached_token_actor(request: Request) -> Actor | None:
+    token = _bearer_token(request)
+    if token is None:
+        return None
+    cache: ActorCache = request.app.state.actor_cache
+    return cache.get(accounts.sha256_hex(token))  # the cache never holds a token itself
+
+
+def _authenticate(request: Request, session: Session) -> Actor:
+    token = _bearer_token(request)
+    if token is not None:
         cache: ActorCache = request.app.state.actor_cache
-        key = accounts.sha256_hex(token)  # the cache never holds a token itself
+        key = accounts.sha256_hex(token)
         actor = cache.get(key)
         if actor is None:
             actor, expires_at = accounts.actor_for_token(session, token, with_expiry=True)
@@ -147,6 +178,10 @@ def _authenticate(request: Request, session: Session) -> Actor:
                 raise Forbidden(f"missing or wrong {CSRF_HEADER} header (the csrf_token from login or /auth/me)")
         actor = accounts.actor_for(web.user, via="session")
         request.state.web_session = web
+    return _checked_scope(request, actor)
+
+
+def _checked_scope(request: Request, actor: Actor) -> Actor:
     if request.method in SAFE_METHODS and "read" not in actor.scopes:
         raise Forbidden("this token lacks the read scope")
     return actor
