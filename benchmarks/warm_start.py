@@ -4,7 +4,8 @@ anterior (mild); `--plan resection` removes the right masseter (superficial and 
 Run: .venv/bin/python benchmarks/warm_start.py [--minutes 10] [--seed 0] [--plan move|resection]
 Both runs use the shipped recipe on one torch thread, one after the other, and are judged by the protocol's
 median final distance (app.planner.protocol) on the edited jaw, evaluated every --eval-every steps. Prints a
-markdown table: time and env steps to median ≤ 5, 2, 1.5 and 1 mm, and the best median reached.
+markdown table: time and env steps to median ≤ 5, 2, 1.5 and 1 mm, and the best median reached (each evaluation
+is printed as it happens: the history shows whether a warm start holds what it started with).
 """
 
 from __future__ import annotations
@@ -34,20 +35,19 @@ def run(label: str, init_from, minutes: float, seed: int, eval_every: int, plan:
     reached: dict[float, tuple[float, int]] = {}
     history = []
 
-    start_steps = _initial_policy(init_from).metadata.get("steps", 0) if init_from else 0
-
-    def evaluate(policy):
+    def evaluate(policy, before_training=False):
         s = score(policy)
-        # steps of this run only (a warm-started brain's metadata counts its earlier training too)
-        elapsed, steps = time.perf_counter() - t0, max(0, policy.metadata.get("steps", 0) - start_steps)
+        # steps of this run (a policy's metadata counts its own run's; the source brain's are not this run's)
+        elapsed, steps = time.perf_counter() - t0, 0 if before_training else policy.metadata.get("steps", 0)
         history.append((elapsed, steps, s))
+        print(f"{label}: {elapsed / 60:5.1f} min {steps:>7} steps  median {s:.2f} mm", flush=True)
         for t in THRESHOLDS_MM:
             if s <= t and t not in reached:
                 reached[t] = (elapsed, steps)
         return s
 
     if init_from:  # where the warm start begins: the healthy brain on the edited jaw
-        evaluate(_initial_policy(init_from))
+        evaluate(_initial_policy(init_from), before_training=True)
     result = train(
         shipped_recipe(),
         subject,
