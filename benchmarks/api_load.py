@@ -153,6 +153,22 @@ def cpu_seconds(pid: int) -> float:
         return float("nan")
 
 
+def pg_statements(database_url: str | None) -> int | None:
+    """Transactions PostgreSQL has counted in the benchmark's database: the API's reads autocommit, so each
+    statement is one (and one network round trip); contention on the box does not change the count."""
+    if not database_url:
+        return None
+    import psycopg
+    from sqlalchemy.engine import make_url
+
+    url = make_url(database_url).set(drivername="postgresql").render_as_string(hide_password=False)
+    with psycopg.connect(url, autocommit=True) as conn:
+        row = conn.execute(
+            "SELECT xact_commit + xact_rollback FROM pg_stat_database WHERE datname = current_database()"
+        ).fetchone()
+    return int(row[0])
+
+
 def pct(values: list[float], q: float) -> float:
     return statistics.quantiles(values, n=100, method="inclusive")[q - 1] if len(values) > 1 else values[0]
 
@@ -208,11 +224,16 @@ def main() -> int:
             ))  # fmt: skip
 
         cpu_before = cpu_seconds(server.pid)
+        statements_before = pg_statements(args.database_url)
         asyncio.run(run())
         server_cpu_s = cpu_seconds(server.pid) - cpu_before
     finally:
         server.terminate()
         server.wait(timeout=30)
+    statements = None
+    if args.database_url:
+        time.sleep(1.0)  # the server's backends report their counts as they exit
+        statements = pg_statements(args.database_url) - statements_before - 1  # less this reading's own
 
     errors = samples.pop("errors", [])
     everything = [v for vs in samples.values() for v in vs]
@@ -225,6 +246,8 @@ def main() -> int:
     served = len(everything) * (args.seconds + args.warmup_seconds) / args.seconds
     print(f"server CPU {1e3 * server_cpu_s / max(served, 1):.2f} ms per request (user+system, warm-up included); "
           f"1-min load average at the end {load:.1f}")  # fmt: skip
+    if statements is not None:
+        print(f"PostgreSQL statements {statements / max(served, 1):.2f} per request (warm-up included)")
     print("| endpoint | requests | p50 ms | p95 ms | p99 ms |\n|---|---:|---:|---:|---:|")
     for name, _ in targets:
         v = samples.get(name, [])
