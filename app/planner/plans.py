@@ -18,7 +18,7 @@ import math
 import statistics
 from collections.abc import Sequence
 
-from sqlalchemy import exists, func, select
+from sqlalchemy import exists, func, or_, select
 from sqlalchemy.orm import Session
 
 from app.sim.edits import apply_edits, describe_edit, parse_plan, plan_to_dict
@@ -27,6 +27,7 @@ from app.store.access import require_write, team_visible
 from app.store.audit import Actor
 from app.store.errors import Conflict, InvalidInput, NotFound
 from app.store.models import Evaluation, Job, Plan, utcnow
+from app.store.paging import page_of
 from app.store.subjects import get_subject, model_of
 
 MAX_NAME_CHARS = 200
@@ -112,17 +113,13 @@ def list_plans(
         where.append(Plan.archived_at.is_(None))
     if latest_only:
         where.append(Plan.is_latest.is_(True))
-    total = session.scalar(select(func.count(Plan.id)).where(*where)) or 0
-    rows = session.scalars(select(Plan).where(*where).order_by(Plan.id).limit(limit).offset(offset))
-    return list(rows), total
+    return page_of(session, Plan, where, [Plan.id], limit=limit, offset=offset)
 
 
 def has_results(session: Session, plan_id: int) -> bool:
-    evaluated = session.scalar(select(exists().where(Evaluation.plan_id == plan_id)))
-    training = session.scalar(
-        select(exists().where(Job.plan_id == plan_id, Job.kind == "train", Job.state.in_(_FREEZING_JOB_STATES)))
-    )
-    return bool(evaluated or training)
+    evaluated = exists().where(Evaluation.plan_id == plan_id)
+    training = exists().where(Job.plan_id == plan_id, Job.kind == "train", Job.state.in_(_FREEZING_JOB_STATES))
+    return bool(session.scalar(select(or_(evaluated, training))))  # one round trip
 
 
 def plan_versions(session: Session, actor: Actor, plan_id: int) -> list[Plan]:
