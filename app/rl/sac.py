@@ -92,7 +92,7 @@ class SACConfig:
     mean|Q| makes the weight independent of the reward's scale, as in TD3+BC). Without it a warm start from
     the baseline fell from 0.5 to 9–11 mm median within ~1k actor updates (critics fitted to one policy's
     narrow data point the actor the wrong way); 0.1 did not stop that, 1 halved it, 10 held the brain
-    (README, "Warm starts"). 0 = no anchor"""
+    (README, "Warm starts are anchored"). 0 = no anchor"""
     warm_start_anchor_updates: int = 100_000
     """run updates (counted from the actor's release) over which the anchor's weight fades linearly to zero;
     ~800k env steps with the shipped recipe, so a retrain of minutes keeps most of the pull (fading it over 20k
