@@ -49,7 +49,10 @@ class SACConfig:
     autotune: bool = False
     """learn α to keep the policy's entropy near `target_entropy` (Haarnoja et al. 2018b); off in the paper"""
     target_entropy: float | None = None
-    """entropy target of autotune; None = −(action dimensions), CleanRL's and the SAC paper's choice"""
+    """entropy target of autotune, in nats of the action box normalised to [−1, 1] per dimension; None =
+    −(action dimensions), CleanRL's and the SAC paper's choice. Measured on the normalised box because the env's
+    box is ±0.1: there the log-density gains log 10 per dimension, a uniform policy's entropy is 24·log 0.2 =
+    −38.6 nats, and a target of −24 taken literally could never be met (α would grow without bound)"""
 
     # optimisation
     learning_rate: float = 1e-3
@@ -355,7 +358,9 @@ class SAC:
         # foreach: one kernel per step over all tensors (PyTorch picks the per-tensor loop on CPU otherwise)
         self.critic_optimizer = torch.optim.Adam(self.critic_params, lr=lr, foreach=True)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr, foreach=True)
-        self.target_entropy = float(-action_size if config.target_entropy is None else config.target_entropy)
+        normalised_target = -action_size if config.target_entropy is None else config.target_entropy
+        # the target on the env's box: H(scale·y) = H(y) + Σ log scale
+        self.target_entropy = float(normalised_target + torch.log(self.actor.action_scale).sum().item())
         self.log_alpha = torch.tensor(math.log(max(config.alpha, 1e-12)), device=self.device, requires_grad=True)
         self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=lr, foreach=True) if config.autotune else None
         self.updates = 0

@@ -230,6 +230,19 @@ def test_autotune_moves_alpha_and_fixed_alpha_stays():
     assert float(tuned.alpha) != pytest.approx(0.3, abs=1e-6)
 
 
+def test_entropy_target_is_reachable_on_the_envs_narrow_box():
+    """The default target −n is meant on a [−1, 1]^n box; on the env's ±0.1 box a uniform policy has only
+    n·log 0.2 nats, so a literal −n could never be met. The target is moved by Σ log(scale)."""
+    agent = small_agent(autotune=True)
+    half_width = float(HIGH[0])
+    assert agent.target_entropy == pytest.approx(-ACT + ACT * math.log(half_width), rel=1e-6)
+    uniform_entropy = ACT * math.log(2 * half_width)
+    assert agent.target_entropy < uniform_entropy
+    assert small_agent(autotune=True, target_entropy=-2.0).target_entropy == pytest.approx(
+        -2.0 + ACT * math.log(half_width), rel=1e-6
+    )
+
+
 def test_learning_rate_decays_per_update_to_the_floor():
     c = SACConfig()
     assert learning_rate_at(c, 0) == 1e-3
