@@ -106,3 +106,12 @@ def test_evaluate_on_custom_targets_reports_each_one(tmp_path):
 def test_train_refuses_a_missing_warm_start_file(tmp_path):
     out = posselt("train", "--steps", "100", "--init-from", str(tmp_path / "nope.pt"), "--out", str(tmp_path / "x.pt"))
     assert out.returncode == 2 and "nope.pt" in out.stderr
+
+
+def test_train_offers_every_recipe_the_planner_knows():
+    from app.cli import build_parser
+    from app.planner.training import RECIPES
+
+    train_parser = build_parser()._subparsers._group_actions[0].choices["train"]
+    recipe = next(a for a in train_parser._actions if a.dest == "recipe")
+    assert set(recipe.choices) == set(RECIPES)

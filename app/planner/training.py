@@ -15,7 +15,7 @@ from pathlib import Path
 
 from app.planner.protocol import run_protocol
 from app.rl.policy import Policy
-from app.rl.sac import SACConfig, continuous_recipe, paper_recipe, shipped_recipe
+from app.rl.sac import SACConfig, continuous_recipe, explore_recipe, paper_recipe, shipped_recipe
 from app.rl.train import TrainProgress, TrainResult, train
 from app.sim.anatomy import Subject
 from app.sim.edits import Edit, apply_edits, plan_to_dict
@@ -28,6 +28,7 @@ RECIPES: dict[str, Callable[..., SACConfig]] = {
     "quick": shipped_recipe,  # the shipped recipe's name while it was a candidate
     "continuous": continuous_recipe,
     "paper": paper_recipe,
+    "explore": explore_recipe,  # a candidate: the shipped recipe with exploration kicks (app/rl/sac.py)
 }
 
 

@@ -87,6 +87,13 @@ class SACConfig:
     """reward weight of the asymmetry term −w_s·Σ|e_right − e_left|"""
     endpoint_fraction: float = 0.0
     """share of episodes whose target is one of the eight end points exactly (0: the paper's sampling only)"""
+    exploration_kick: float = 0.0
+    """while training, the chance per env step that a muscle's sampled action is replaced by a uniform draw
+    from the action box, and (as often, separately) that a bilateral pair's two muscles get one shared draw;
+    0 = SAC's own sampling only. Why: a muscle at excitation 0 whose action mean has saturated negative never
+    samples a positive change (the clip at 0 swallows the rest), so the critics never learn that turning it on
+    would help; the shipped baseline held PR 3 mm short with the left superficial masseter silent, where
+    +0.3 of it alone brings the incisor to 1 mm. Off-policy SAC learns from the kicked transitions as from any"""
 
     # warm starts (app.rl.train: init_from; not in the paper, which trained every brain from scratch)
     warm_start_anchor: float = 10.0
@@ -138,6 +145,8 @@ class SACConfig:
             problems.append(f"updates_per_step: expected > 0, got {self.updates_per_step!r}")
         if not 0 <= self.endpoint_fraction < 1:
             problems.append(f"endpoint_fraction: expected 0 <= fraction < 1, got {self.endpoint_fraction!r}")
+        if not 0 <= self.exploration_kick <= 1:
+            problems.append(f"exploration_kick: expected a probability 0 <= p <= 1, got {self.exploration_kick!r}")
         if not (math.isfinite(self.warm_start_anchor) and self.warm_start_anchor >= 0):
             problems.append(f"warm_start_anchor: expected a finite weight >= 0, got {self.warm_start_anchor!r}")
         if int(self.warm_start_anchor_updates) != self.warm_start_anchor_updates or self.warm_start_anchor_updates < 0:
@@ -193,6 +202,15 @@ def continuous_recipe(**overrides) -> SACConfig:
     jaw carried on across episodes as in the paper. 55 min gave a protocol median of 0.56 mm (first under 1 mm
     at ~13 min); the shipped recipe gets there sooner."""
     base = SACConfig(scale_observations=True, num_envs=8, updates_per_step=0.25)
+    return replace(base, **overrides)
+
+
+def explore_recipe(**overrides) -> SACConfig:
+    """A candidate (session 5): the shipped recipe with exploration kicks (`exploration_kick` 0.05), the
+    temperature tuned to the standard entropy target and a tenth of episodes aimed at an end point. On the
+    same 2-core box from scratch it brought PR from 3–4 mm to 0.1–0.4 mm within 7 minutes and the envelope's
+    hull from ~68 to ~73 % (README, "The shipped baseline")."""
+    base = shipped_recipe(exploration_kick=0.05, autotune=True, endpoint_fraction=0.1)
     return replace(base, **overrides)
 
 

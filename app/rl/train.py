@@ -39,6 +39,7 @@ import torch
 from app.rl.buffer import ReplayBuffer, relabel_to_final_goal
 from app.rl.policy import Policy, PolicyError
 from app.rl.sac import SAC, Batch, SACConfig
+from app.sim.anatomy import BILATERAL_PAIRS
 from app.sim.env import OBSERVATION_SCALE, JawReachVectorEnv, reward_terms
 from app.version import code_version
 
@@ -194,6 +195,22 @@ class Trainer:
         self.lineage: list[dict[str, Any]] = []
 
     # -- one vector step ---------------------------------------------------------------------------------------
+    def _kick(self, actions: np.ndarray) -> None:
+        """`SACConfig.exploration_kick`: replace, in place, some sampled actions by uniform draws from the box
+        (single muscles, then bilateral pairs sharing one draw), from the trainer's RNG (so resume stays exact)."""
+        p, low, high = self.config.exploration_kick, self.action_low, self.action_high
+        n = actions.shape[0]
+        single = self.rng.random(actions.shape) < p
+        draws = self.rng.uniform(low, high, actions.shape).astype(np.float32)
+        actions[single] = draws[single]
+        pairs = self.rng.random((n, len(BILATERAL_PAIRS))) < p
+        shared = self.rng.uniform(0.0, 1.0, (n, len(BILATERAL_PAIRS)))
+        for k, (right, left) in enumerate(BILATERAL_PAIRS):
+            rows = pairs[:, k]
+            if rows.any():
+                for i in (right, left):
+                    actions[rows, i] = low[i] + shared[rows, k] * (high[i] - low[i])
+
     def step(self) -> int:
         """Act in every jaw, store the real transitions, then run the updates now due; returns new env steps."""
         cfg = self.config
@@ -202,6 +219,8 @@ class Trainer:
             actions = actions.astype(np.float32)
         else:
             actions = self.agent.act(self.obs)
+            if cfg.exploration_kick > 0:
+                self._kick(actions)
         next_obs, rewards, terminations, truncations, infos = self.envs.step(actions)
         # NEXT_STEP autoreset: a jaw whose episode ended last step was reset now; that row is no transition
         real = ~self.resetting

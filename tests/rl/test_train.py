@@ -80,8 +80,13 @@ def assert_checkpoints_identical(path_a, path_b):
 # -- resume ----------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize(
     "overrides",
-    [{}, {"keep_state_across_episodes": False, "relabel_ratio": 0.2}, {"num_envs": 1, "updates_per_step": 1.0}],
-    ids=["continuous", "reset-each-episode+relabel", "paper-one-jaw"],
+    [
+        {},
+        {"keep_state_across_episodes": False, "relabel_ratio": 0.2},
+        {"num_envs": 1, "updates_per_step": 1.0},
+        {"keep_state_across_episodes": False, "exploration_kick": 0.2, "autotune": True},
+    ],
+    ids=["continuous", "reset-each-episode+relabel", "paper-one-jaw", "explore-kicks"],
 )
 def test_resuming_from_a_checkpoint_is_bit_exact_on_cpu(tmp_path, overrides):
     config = SACConfig(**{**TINY.to_dict(), **overrides})
@@ -92,6 +97,43 @@ def test_resuming_from_a_checkpoint_is_bit_exact_on_cpu(tmp_path, overrides):
     rest = train(config, total_steps=300, seed=1, checkpoint_path=split)
     assert rest.steps >= 300 and rest.episodes > 10  # episode ends (and autoresets) on both sides of the break
     assert_checkpoints_identical(straight, split)
+
+
+# -- exploration kicks -------------------------------------------------------------------------------------------
+def test_exploration_kicks_replace_some_actions_with_uniform_draws_and_pairs_share_one():
+    from app.sim.anatomy import BILATERAL_PAIRS
+
+    right, left = (list(side) for side in zip(*BILATERAL_PAIRS, strict=True))
+    always = make_trainer(SACConfig(**{**TINY.to_dict(), "exploration_kick": 1.0, "learning_starts": 0}))
+    sampled = always.agent.act(always.obs)
+    kicked = sampled.copy()
+    always._kick(kicked)
+    np.testing.assert_array_equal(kicked[:, right], kicked[:, left])  # every pair drew last, one draw each
+    assert np.all((kicked >= always.action_low) & (kicked <= always.action_high))
+    assert not np.allclose(kicked, sampled)
+
+    some = make_trainer(SACConfig(**{**TINY.to_dict(), "exploration_kick": 0.1, "learning_starts": 0}))
+    changed = []
+    for _ in range(50):
+        a = some.agent.act(some.obs)
+        b = a.copy()
+        some._kick(b)
+        changed.append(np.mean(a != b))
+    # a muscle is redrawn alone with p = 0.1 and with its pair with p = 0.1: 1 − 0.9² = 0.19 of the actions
+    assert 0.14 < np.mean(changed) < 0.24
+
+    # the kicked actions are what the jaws did and what the replay stores
+    off = make_trainer(SACConfig(**{**TINY.to_dict(), "exploration_kick": 0.0, "learning_starts": 0}), seed=3)
+    on = make_trainer(SACConfig(**{**TINY.to_dict(), "exploration_kick": 0.5, "learning_starts": 0}), seed=3)
+    for trainer in (off, on):
+        for _ in range(5):
+            trainer.step()
+    assert not np.array_equal(off.buffer.actions[:10], on.buffer.actions[:10])
+
+
+def test_exploration_kick_must_be_a_probability():
+    with pytest.raises(ValueError, match="exploration_kick"):
+        SACConfig(exploration_kick=1.5)
 
 
 def test_a_checkpoint_from_another_config_is_refused(tmp_path):
