@@ -206,11 +206,11 @@ def continuous_recipe(**overrides) -> SACConfig:
 
 
 def explore_recipe(**overrides) -> SACConfig:
-    """A candidate (session 5): the shipped recipe with exploration kicks (`exploration_kick` 0.05), the
-    temperature tuned to the standard entropy target and a tenth of episodes aimed at an end point. On the
-    same 2-core box from scratch it brought PR from 3–4 mm to 0.1–0.4 mm within 7 minutes and the envelope's
-    hull from ~68 to ~73 % (README, "The shipped baseline")."""
-    base = shipped_recipe(exploration_kick=0.05, autotune=True, endpoint_fraction=0.1)
+    """A candidate (session 5): the shipped recipe with exploration kicks (`exploration_kick` 0.05) and a tenth
+    of episodes aimed at an end point. With the temperature also autotuned, from scratch on the 2-core box, it
+    brought PR from 3–4 mm to 0.1–0.5 mm within 7 minutes and the envelope's hull from ~68 to 73–80 %, but held
+    the median at 0.75–1.3 mm (README, "The shipped baseline"); α stays fixed here."""
+    base = shipped_recipe(exploration_kick=0.05, endpoint_fraction=0.1)
     return replace(base, **overrides)
 
 
