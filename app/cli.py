@@ -218,7 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="share of episodes aimed at an end point exactly (default 0: the paper's sampling)",
     )
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--recipe", default="shipped", choices=["shipped", "quick", "continuous", "paper", "explore"])
+    t.add_argument(
+        "--recipe",
+        default="shipped",
+        choices=["shipped", "explore", "reset", "quick", "continuous", "paper"],
+        help="shipped (= explore): with exploration kicks; reset (= quick): the shipped recipe until session 5",
+    )
     t.add_argument("--checkpoint", help="checkpoint file: written periodically, resumed when it exists")
     t.add_argument("--evaluate-every", type=int, default=25_000, help="env steps between protocol evaluations")
     t.add_argument(

@@ -47,7 +47,7 @@ import numpy as np
 import torch
 
 from app.rl.policy import Policy
-from app.rl.sac import SACConfig, continuous_recipe, paper_recipe, shipped_recipe
+from app.rl.sac import SACConfig, continuous_recipe, paper_recipe, reset_recipe, shipped_recipe
 from app.rl.train import TrainProgress, train
 from app.sim.env import ENDPOINT_NAMES, JawReachEnv
 from app.sim.envelope import envelope_for
@@ -56,7 +56,13 @@ from app.sim.reference import reference_subject
 THRESHOLDS_MM = (5.0, 2.0, 1.0)
 N_INTERIOR_TARGETS = 8
 STEPS_PER_TARGET = 100
-RECIPES = {"paper": paper_recipe, "shipped": shipped_recipe, "quick": shipped_recipe, "continuous": continuous_recipe}
+RECIPES = {
+    "paper": paper_recipe,
+    "shipped": shipped_recipe,
+    "reset": reset_recipe,  # the shipped recipe until session 5 (no exploration kicks)
+    "quick": reset_recipe,
+    "continuous": continuous_recipe,
+}
 
 
 def protocol_targets_mm() -> tuple[tuple[str, ...], np.ndarray, str]:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from app.planner.protocol import run_protocol
 from app.rl.policy import Policy
-from app.rl.sac import SACConfig, continuous_recipe, explore_recipe, paper_recipe, shipped_recipe
+from app.rl.sac import SACConfig, continuous_recipe, paper_recipe, reset_recipe, shipped_recipe
 from app.rl.train import TrainProgress, TrainResult, train
 from app.sim.anatomy import Subject
 from app.sim.edits import Edit, apply_edits, plan_to_dict
@@ -25,10 +25,11 @@ BASELINE_POLICY = MODELS_DIR / "baseline-reference.pt"
 BASELINE_CARD = MODELS_DIR / "baseline-reference.json"
 RECIPES: dict[str, Callable[..., SACConfig]] = {
     "shipped": shipped_recipe,
-    "quick": shipped_recipe,  # the shipped recipe's name while it was a candidate
+    "explore": shipped_recipe,  # the shipped recipe's name while it was a candidate (session 5)
+    "reset": reset_recipe,  # the shipped recipe until session 5: no exploration kicks, no end-point share
+    "quick": reset_recipe,  # the reset recipe's name while it was a candidate
     "continuous": continuous_recipe,
     "paper": paper_recipe,
-    "explore": explore_recipe,  # a candidate: the shipped recipe with exploration kicks (app/rl/sac.py)
 }
 
 

@@ -179,10 +179,10 @@ def paper_recipe(**overrides) -> SACConfig:
     return replace(SACConfig(scale_observations=True), **overrides)
 
 
-def shipped_recipe(**overrides) -> SACConfig:
-    """What Posselt trains by default and what trained the shipped baseline brain (models/baseline-reference.json):
-    the paper's SAC with observations scaled, 16 jaws side by side at 0.125 updates per env step, every episode
-    from ICP. (It was called `quick` while a candidate; the name still works.)
+def reset_recipe(**overrides) -> SACConfig:
+    """The shipped recipe until session 5 (`--recipe reset`; `quick` while it was a candidate, and the recipe of
+    the baseline before the current one): the paper's SAC with observations scaled, 16 jaws side by side at
+    0.125 updates per env step, every episode from ICP.
 
     From benchmarks/train_to_accuracy.py (10-minute runs on this 2-core box, the planner's 21-target protocol;
     figures in that file's docstring) and the baseline's 50-minute run. On one core the gradient update is the
@@ -200,22 +200,33 @@ def shipped_recipe(**overrides) -> SACConfig:
 def continuous_recipe(**overrides) -> SACConfig:
     """The recipe of the first shipped baseline (physics version 1): 8 jaws at 0.25 updates per env step, the
     jaw carried on across episodes as in the paper. 55 min gave a protocol median of 0.56 mm (first under 1 mm
-    at ~13 min); the shipped recipe gets there sooner."""
+    at ~13 min); the reset recipe gets there sooner."""
     base = SACConfig(scale_observations=True, num_envs=8, updates_per_step=0.25)
     return replace(base, **overrides)
 
 
-def explore_recipe(**overrides) -> SACConfig:
-    """A candidate (session 5): the shipped recipe with exploration kicks (`exploration_kick` 0.05) and a tenth
-    of episodes aimed at an end point. With the temperature also autotuned, from scratch on the 2-core box, it
-    brought PR from 3–4 mm to 0.1–0.5 mm within 7 minutes and the envelope's hull from ~68 to 73–80 %, but held
-    the median at 0.75–1.3 mm (README, "The shipped baseline"); α stays fixed here."""
-    base = shipped_recipe(exploration_kick=0.05, endpoint_fraction=0.1)
+def shipped_recipe(**overrides) -> SACConfig:
+    """What Posselt trains by default and what trained the shipped baseline brain (models/baseline-reference.json):
+    `reset_recipe` (the paper's SAC with observations scaled, 16 jaws at 0.125 updates per env step, every
+    episode from ICP) with exploration kicks (`exploration_kick` 0.05) and a tenth of episodes aimed at one end
+    point exactly. (It was called `explore` while a candidate; the name still works.)
+
+    Session 5: the baseline trained without kicks held MO and PR ~3 mm short for good (a silent muscle whose
+    action had saturated below zero is never sampled on; benchmarks/corner_probe.py). With kicks, 45 min from
+    scratch gave MO 0.2 and PR 0.96 mm, all eight end points under 1 mm, mean 0.86 mm (1.18 before) and the
+    worst target 2.7 mm (6.3), for a median of 0.65 mm (0.41). With the temperature also autotuned the median
+    stayed at 0.64–1.3 mm and one of two runs kept PR 3.6 mm short (README, "The shipped baseline").
+    """
+    base = reset_recipe(exploration_kick=0.05, endpoint_fraction=0.1)
     return replace(base, **overrides)
 
 
-#: The name the shipped recipe had while it was a candidate (jobs and cards written then still say it).
-quick_recipe = shipped_recipe
+#: The shipped recipe's name while it was a candidate (session 5's cards say it).
+explore_recipe = shipped_recipe
+
+
+#: The name the reset recipe had while it was a candidate (jobs and cards written then still say it).
+quick_recipe = reset_recipe
 
 
 # -- networks -------------------------------------------------------------------------------------------------

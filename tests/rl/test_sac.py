@@ -17,6 +17,7 @@ from app.rl.sac import (
     SACConfig,
     learning_rate_at,
     polyak_update,
+    reset_recipe,
     shipped_recipe,
     squashed_gaussian_log_prob,
 )
@@ -52,6 +53,14 @@ def test_config_defaults_are_the_papers_recipe():
     assert (c.buffer_size, c.batch_size) == (1_000_000, 256)
     assert (c.num_envs, c.updates_per_step) == (1, 1.0)  # one jaw, one update per env step
     assert (c.w_u, c.w_r, c.w_s) == (100.0, 0.5, 0.0) and c.relabel_ratio == 0.0
+
+
+def test_the_shipped_recipe_is_the_reset_recipe_with_exploration_kicks_and_an_end_point_share():
+    shipped, reset = shipped_recipe(), reset_recipe()
+    assert (reset.num_envs, reset.updates_per_step, reset.keep_state_across_episodes) == (16, 0.125, False)
+    assert (reset.exploration_kick, reset.endpoint_fraction) == (0.0, 0.0)
+    assert (shipped.exploration_kick, shipped.endpoint_fraction, shipped.autotune) == (0.05, 0.1, False)
+    assert shipped == reset_recipe(exploration_kick=0.05, endpoint_fraction=0.1)
 
 
 def test_every_config_field_has_a_docstring():
