@@ -93,7 +93,8 @@ class SACConfig:
     0 = SAC's own sampling only. Why: a muscle at excitation 0 whose action mean has saturated negative never
     samples a positive change (the clip at 0 swallows the rest), so the critics never learn that turning it on
     would help; the shipped baseline held PR 3 mm short with the left superficial masseter silent, where
-    +0.3 of it alone brings the incisor to 1 mm. Off-policy SAC learns from the kicked transitions as from any"""
+    +0.3 of it alone brings the incisor to 1 mm. Off-policy SAC learns from the kicked transitions as from any
+    other (benchmarks/corner_probe.py shows such traps)"""
 
     # warm starts (app.rl.train: init_from; not in the paper, which trained every brain from scratch)
     warm_start_anchor: float = 10.0

@@ -43,6 +43,9 @@ from app.sim.anatomy import BILATERAL_PAIRS
 from app.sim.env import OBSERVATION_SCALE, JawReachVectorEnv, reward_terms
 from app.version import code_version
 
+_RIGHT = np.array([right for right, _ in BILATERAL_PAIRS])
+_LEFT = np.array([left for _, left in BILATERAL_PAIRS])
+
 CHECKPOINT_FORMAT = "posselt-checkpoint/1"
 RECENT_EPISODES = 100  # the progress report's median final distance is over this many latest episodes
 WARM_START_CRITIC_UPDATES = 5_000
@@ -205,11 +208,9 @@ class Trainer:
         actions[single] = draws[single]
         pairs = self.rng.random((n, len(BILATERAL_PAIRS))) < p
         shared = self.rng.uniform(0.0, 1.0, (n, len(BILATERAL_PAIRS)))
-        for k, (right, left) in enumerate(BILATERAL_PAIRS):
-            rows = pairs[:, k]
-            if rows.any():
-                for i in (right, left):
-                    actions[rows, i] = low[i] + shared[rows, k] * (high[i] - low[i])
+        for side in (_RIGHT, _LEFT):
+            values = low[side] + shared * (high[side] - low[side])
+            actions[:, side] = np.where(pairs, values, actions[:, side])
 
     def step(self) -> int:
         """Act in every jaw, store the real transitions, then run the updates now due; returns new env steps."""

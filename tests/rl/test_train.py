@@ -122,7 +122,7 @@ def test_exploration_kicks_replace_some_actions_with_uniform_draws_and_pairs_sha
     # a muscle is redrawn alone with p = 0.1 and with its pair with p = 0.1: 1 − 0.9² = 0.19 of the actions
     assert 0.14 < np.mean(changed) < 0.24
 
-    # the kicked actions are what the jaws did and what the replay stores
+    # training with kicks stores other actions than without (same seeds)
     off = make_trainer(SACConfig(**{**TINY.to_dict(), "exploration_kick": 0.0, "learning_starts": 0}), seed=3)
     on = make_trainer(SACConfig(**{**TINY.to_dict(), "exploration_kick": 0.5, "learning_starts": 0}), seed=3)
     for trainer in (off, on):
