@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
@@ -91,13 +92,23 @@ class SACConfig:
     other (benchmarks/corner_probe.py shows such traps)"""
 
     # warm starts (app.rl.train: init_from; not in the paper, which trained every brain from scratch)
-    warm_start_anchor: float = 10.0
+    warm_start_anchor: float = 1.0
     """weight of a behaviour-cloning term that pulls a warm-started actor's mean action toward its source
-    brain's: actor loss += weight · mean|Q| · ‖a_mean − a_source‖² (action units, summed over the muscles;
-    mean|Q| makes the weight independent of the reward's scale, as in TD3+BC). Without it a warm start from
-    the baseline fell from 0.5 to 9–11 mm median within ~1k actor updates (critics fitted to one policy's
-    narrow data point the actor the wrong way); 0.1 did not stop that, 1 halved it, 10 held the brain
+    brain's: actor loss += weight · mean|Q| · gap, the gap shaped by `warm_start_anchor_shape` (action units,
+    summed over the muscles; mean|Q| makes the weight independent of the reward's scale, as in TD3+BC).
+    Without it a warm start from the baseline fell from 0.5 to 9–11 mm median within ~1k actor updates
+    (critics fitted to one policy's narrow data point the actor the wrong way). With the squared gap 0.1 did
+    not stop that, 1 halved it, 10 held the brain; with the absolute gap (the default) 1 holds it
     (docs/training.md, warm starts). 0 = no anchor"""
+    warm_start_anchor_shape: str = "absolute"
+    """the anchor's gap: "absolute" = Σ|a_mean − a_source| (L1) or "squared" = Σ(a_mean − a_source)² (L2, the
+    shape before 0.1.0's retrain change; configs that do not name a shape read as "squared", see
+    LEGACY_DEFAULTS). Why absolute: the squared gap's pull is zero where the actor starts (on its source) and
+    grows only as it leaves, so the first actor updates after the release move it freely; on an edit the
+    source brain already suits (a moved insertion: no room to regain), every squared variant measured jumped
+    +0.14…+0.28 mm within ~125 updates and ended worse than day 0, where the absolute gap's constant pull
+    keeps each muscle at its source value until the critics' gradient for moving it outweighs the pull
+    (benchmarks/RESULTS.md, the default retrain)"""
     warm_start_critic_share: float = 0.2
     """share of a run's budget during which an actor warm-started from a policy file (its critics start fresh)
     is held while the critics learn its values; the budget's progress is its env steps after `learning_starts`
@@ -155,6 +166,11 @@ class SACConfig:
             problems.append(f"exploration_kick: expected a probability 0 <= p <= 1, got {self.exploration_kick!r}")
         if not (math.isfinite(self.warm_start_anchor) and self.warm_start_anchor >= 0):
             problems.append(f"warm_start_anchor: expected a finite weight >= 0, got {self.warm_start_anchor!r}")
+        if self.warm_start_anchor_shape not in ANCHOR_SHAPES:
+            problems.append(
+                f"warm_start_anchor_shape: expected one of {', '.join(ANCHOR_SHAPES)}, "
+                f"got {self.warm_start_anchor_shape!r}"
+            )
         for name in ("warm_start_critic_share", "warm_start_anchor_fade"):
             if not 0 <= getattr(self, name) < 1:
                 problems.append(f"{name}: expected a share 0 <= share < 1, got {getattr(self, name)!r}")
@@ -173,12 +189,25 @@ class SACConfig:
         """Inverse of `to_dict`; unknown keys (a config from a newer version) are refused, naming them. Keys
         of RETIRED_FIELDS (configs of brains trained before they went) are dropped."""
         known = {f.name for f in fields(cls)}
-        d = {k: v for k, v in d.items() if k not in RETIRED_FIELDS}
+        d = {**LEGACY_DEFAULTS, **{k: v for k, v in d.items() if k not in RETIRED_FIELDS}}
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"SACConfig: unknown field(s) {', '.join(unknown)}")
         return cls(**d)
 
+
+#: The shapes of the warm start's anchor gap (SACConfig.warm_start_anchor_shape): the gap per sample, summed over
+#: the muscles, from the actor's squashed mean action and the source brain's.
+ANCHOR_SHAPES: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
+    "absolute": lambda gap: gap.abs().sum(dim=-1),
+    "squared": lambda gap: gap.square().sum(dim=-1),
+}
+
+#: Fields a config written before they existed lacks, with the value that config meant (`SACConfig.from_dict`
+#: fills them in): its stored meaning stays what it was when a newer default differs.
+LEGACY_DEFAULTS: dict[str, Any] = {
+    "warm_start_anchor_shape": "squared",
+}
 
 #: Fields older configs carry that no longer exist, with what replaced them (`SACConfig.from_dict` drops them).
 RETIRED_FIELDS: dict[str, str] = {
@@ -576,7 +605,7 @@ class SAC:
                 # TD3+BC's pull toward known-good actions, on the mean action (the entropy term keeps the spread)
                 with torch.no_grad():
                     source = self.anchor.deterministic(batch.obs)
-                anchor_loss = ((self.actor.squash(mean) - source) ** 2).sum(dim=-1).mean()
+                anchor_loss = ANCHOR_SHAPES[cfg.warm_start_anchor_shape](self.actor.squash(mean) - source).mean()
                 actor_loss = actor_loss + anchor_weight * q_pi.detach().abs().mean() * anchor_loss
         if update_actor:
             self.actor_optimizer.zero_grad(set_to_none=True)

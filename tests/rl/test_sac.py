@@ -202,14 +202,16 @@ def test_critic_only_updates_leave_the_actor_alone():
     assert all(torch.equal(a, b) for a, b in zip(before, agent.actor.parameters(), strict=True))
 
 
-def test_the_warm_start_anchor_adds_weight_times_mean_abs_q_times_the_squared_action_gap():
-    agent = small_agent()
+@pytest.mark.parametrize("shape", ["absolute", "squared"])
+def test_the_warm_start_anchor_adds_weight_times_mean_abs_q_times_the_shaped_action_gap(shape):
+    agent = small_agent(warm_start_anchor_shape=shape)
     agent.set_anchor()
     with torch.no_grad():  # a source brain that differs from the actor
         for p in agent.anchor.parameters():
             p.add_(0.05 * torch.randn_like(p))
     batch = random_batch()
-    gap = ((agent.actor.deterministic(batch.obs) - agent.anchor.deterministic(batch.obs)) ** 2).sum(-1).mean()
+    diff = agent.actor.deterministic(batch.obs) - agent.anchor.deterministic(batch.obs)
+    gap = (diff.abs() if shape == "absolute" else diff**2).sum(-1).mean()
     losses = {}
     for weight in (0.0, 1.0, 2.0):
         clone = copy.deepcopy(agent)
@@ -220,6 +222,15 @@ def test_the_warm_start_anchor_adds_weight_times_mean_abs_q_times_the_squared_ac
             torch.testing.assert_close(info.extra["anchor_loss"], gap.detach())
     assert losses[1.0] > losses[0.0]
     assert losses[2.0] - losses[0.0] == pytest.approx(2 * (losses[1.0] - losses[0.0]), rel=1e-4)
+
+
+def test_an_anchor_shape_it_does_not_know_is_refused_by_name_and_old_configs_read_as_squared():
+    with pytest.raises(ValueError, match="warm_start_anchor_shape: expected one of absolute, squared, got 'cubic'"):
+        SACConfig(warm_start_anchor_shape="cubic")
+    old = SACConfig().to_dict()
+    del old["warm_start_anchor_shape"]  # a config written before the shape was a choice
+    assert SACConfig.from_dict(old).warm_start_anchor_shape == "squared"
+    assert SACConfig.from_dict(SACConfig().to_dict()).warm_start_anchor_shape == "absolute"
 
 
 def test_the_anchor_holds_the_actor_near_its_source():
