@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/recovery.py [--steps N | --minutes M] [--seeds 3] [--edits 3]
         [--room-steps N | --room-minutes M | --no-room] [--only retrain|room] [--merge earlier.json ...]
-        [--parallel 1] [--json out.json] [--table-only]
+        [--parallel 1] [--set FIELD=VALUE ...] [--json out.json] [--table-only]
 
 For each edit (below) and seed, `app.planner.training.train_plan` (the function behind `posselt train` and the
 training job) warm-starts the shipped baseline brain on the edited jaw with the default budget
@@ -13,15 +13,18 @@ training job) warm-starts the shipped baseline brain on the edited jaw with the 
 - room: day 0 minus the mean error of one from-scratch run on the edited jaw (what the edited jaw can achieve with
   a brain trained for it). By default it gets the shipped baseline's own budget and selection — its card's env
   steps, an evaluation every 25,000 steps, the best by mean error — so the room compares like with like;
-  --room-steps or --room-minutes change that. No room (≤ 0) is printed as such, never as a gain;
+  --room-steps or --room-minutes change that. No room (≤ 0) is printed as such, never as a gain, and a room
+  smaller than two from-scratch seeds' own difference (SCRATCH_SEED_SPREAD_MM) as no measurable room;
 - regained: (day 0 − adapted) / room, the share of the room the default budget recovered;
 - wall: the seed's wall-clock seconds, protocol evaluations included.
 
-The bar retraining must meet: regained ≥ 50 % for each seed, and adapted never worse than day 0 by
-more than the seeds' spread. Prints a markdown table; --json also writes every figure. Each run uses one torch
-thread; --parallel runs that many at once (one core each). The runs are long (a room run is the baseline's
-~45 minutes on an idle core), so --only runs one kind and --merge adds the runs of earlier --json files to the
-table (a later run of the same kind, edit and seed replaces an earlier one).
+The bar retraining must meet: regained ≥ 50 % for each seed, and adapted never worse than day 0 by more than
+the seeds' spread. --set FIELD=VALUE runs the retrains with a learner or reward field changed (a variant measured
+beside the default; the room runs keep the default). Prints a markdown table; --json also writes every figure
+(the variant's fields included). Each run uses one torch thread; --parallel runs that many at once (one core
+each). The runs are long (a room run is the baseline's ~45 minutes on an idle core), so --only runs one kind and
+--merge adds the runs of earlier --json files to the table (a later run of the same kind, edit and seed replaces
+an earlier one).
 """
 
 from __future__ import annotations
@@ -67,6 +70,7 @@ def _run(job: dict) -> dict:
             steps=job.get("steps"),
             minutes=job.get("minutes"),
             init_from=job["init_from"],
+            config_overrides=job.get("config") or None,
             **({"select": job["select"]} if "select" in job else {}),
             evaluate_every_steps=job.get("evaluate_every"),
         )
@@ -83,6 +87,13 @@ def _run(job: dict) -> dict:
     }
 
 
+#: How far two from-scratch runs of the shipped recipe on the same jaw differ in protocol mean error by seed alone:
+#: seeds 0 and 1 on the reference ended at 0.86 and 0.94 mm (RESULTS.md, "Training runs from scratch"). A room
+#: (one from-scratch seed) smaller than this cannot be told from seed noise, so it is printed as no measurable
+#: room rather than turned into a share.
+SCRATCH_SEED_SPREAD_MM = 0.08
+
+
 def table(rows: list[dict], rooms: dict[str, float | None]) -> str:
     """The markdown table of the retrain rows (kind "retrain"), with each edit's room."""
     lines = [
@@ -95,6 +106,8 @@ def table(rows: list[dict], rooms: dict[str, float | None]) -> str:
             room_cell, share = "not measured", "–"
         elif room <= 0:
             room_cell, share = f"none ({room:+.2f})", "no room"
+        elif room < SCRATCH_SEED_SPREAD_MM:
+            room_cell, share = f"{room:.2f} (< {SCRATCH_SEED_SPREAD_MM} seed spread)", "no measurable room"
         else:
             room_cell, share = f"{room:.2f}", f"{100 * (r['day0_mm'] - r['adapted_mm']) / room:.0f} %"
         flag = " (no update)" if r["no_update"] else ""
@@ -131,17 +144,40 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--merge", type=Path, nargs="*", default=[], help="earlier --json files to add to the table")
     ap.add_argument("--table-only", action="store_true", help="run nothing: the table of the --merge files")
     ap.add_argument("--parallel", type=int, default=1, help="runs at once, one core each")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a learner or reward field for the retrains (not the room runs), e.g. warm_start_anchor=0.3; repeatable",
+    )
     ap.add_argument("--json", type=Path, help="also write every figure (curves included) here")
     args = ap.parse_args(argv)
     if not 1 <= args.edits <= len(EDITS) or args.seeds < 1 or args.parallel < 1:
         ap.error("--edits must be 1-3, --seeds and --parallel at least 1")
 
     budget = {"minutes": args.minutes} if args.minutes else {"steps": args.steps or DEFAULT_RETRAIN_STEPS}
+    config = {}
+    for item in args.set:
+        field, sep, value = item.partition("=")
+        if not sep or not field:
+            ap.error(f"--set {item!r}: expected FIELD=VALUE")
+        try:
+            config[field] = json.loads(value)
+        except json.JSONDecodeError:
+            config[field] = value  # a bare word: a string field's value
+    if config:
+        from app.planner.training import TrainingError, recipe_config
+
+        try:
+            recipe_config("shipped", config)
+        except (TrainingError, ValueError) as exc:
+            ap.error(f"--set: {exc}")
     edits = args.edit or list(EDITS)[: args.edits]
     jobs = []
     if args.only != "room":
         jobs += [
-            {"edit": e, "seed": s, "kind": "retrain", "init_from": "baseline", **budget}
+            {"edit": e, "seed": s, "kind": "retrain", "init_from": "baseline", "config": config, **budget}
             for e in edits
             for s in range(args.seeds)
         ]

@@ -107,8 +107,9 @@ class SACConfig:
     grows only as it leaves, so the first actor updates after the release move it freely; on an edit the
     source brain already suits (a moved insertion: no room to regain), every squared variant measured jumped
     +0.14…+0.28 mm within ~125 updates and ended worse than day 0, where the absolute gap's constant pull
-    keeps each muscle at its source value until the critics' gradient for moving it outweighs the pull
-    (benchmarks/RESULTS.md, the default retrain)"""
+    keeps each muscle at its source value until the critics' gradient for moving it outweighs the pull. Its
+    price: it also holds the brain near its source where an edit leaves room (the weakened lateral pterygoids
+    regain 54–56 % of their room against 59–71 % squared; benchmarks/RESULTS.md, "The absolute anchor")"""
     warm_start_critic_share: float = 0.2
     """share of a run's budget during which an actor warm-started from a policy file (its critics start fresh)
     is held while the critics learn its values; the budget's progress is its env steps after `learning_starts`

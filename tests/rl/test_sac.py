@@ -233,10 +233,11 @@ def test_an_anchor_shape_it_does_not_know_is_refused_by_name_and_old_configs_rea
     assert SACConfig.from_dict(SACConfig().to_dict()).warm_start_anchor_shape == "absolute"
 
 
-def test_the_anchor_holds_the_actor_near_its_source():
+@pytest.mark.parametrize("shape", ["absolute", "squared"])
+def test_the_anchor_holds_the_actor_near_its_source(shape):
     drift = {}
-    for weight in (0.0, 10_000.0):  # this box is 0.2 wide: squared gaps are ~25× smaller than in the jaw's [0, 1]
-        agent = small_agent()
+    for weight in (0.0, 10_000.0):  # this box is 0.2 wide: gaps are far smaller than in the jaw's [0, 1]
+        agent = small_agent(warm_start_anchor_shape=shape)
         agent.set_anchor()
         for seed in range(40):
             agent.update(random_batch(seed=seed), anchor_weight=weight)
