@@ -33,8 +33,9 @@ services:
 	   (apt-get update -q >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive apt-get install -y -q poppler-utils >/dev/null 2>&1))) || \
 	  echo "poppler-utils (pdftoppm, pdftotext) could not be installed: the PDF report tests will be skipped"
 
+# one pytest worker per core, each test file whole on one worker (its module fixtures: servers, Ray, a browser)
 test: lint services
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n auto --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/sim_speed.py
