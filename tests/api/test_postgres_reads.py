@@ -2,6 +2,7 @@
 
 import asyncio
 import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import httpx
 import psycopg
@@ -59,7 +60,10 @@ def test_a_get_waiting_on_a_locked_table_does_not_hold_up_other_requests(pg_url)
             await app.state.async_engine.dispose()
 
     try:
-        asyncio.run(scenario())
+        # on a thread of its own: in a pytest worker that ran the browser tests first, Playwright's sync API keeps
+        # an event loop running on the main thread, where asyncio.run refuses to start another
+        with ThreadPoolExecutor(1) as thread:
+            thread.submit(asyncio.run, scenario()).result()
     finally:
         with lock:
             locker.close()
