@@ -6,6 +6,7 @@ the shared reference subject.
 
 from __future__ import annotations
 
+import gc
 import logging
 from contextlib import asynccontextmanager
 
@@ -40,9 +41,15 @@ def create_app(
     async def lifespan(_app: FastAPI):
         system.start(engine)  # a current schema (else `posselt db upgrade`) and the reference subject
         _app.state.async_engine = async_read_engine(engine)  # PostgreSQL's reads (see deps.db_session)
+        # What start-up loaded (MuJoCo, numpy, SQLAlchemy, the routes: ~270k objects) lives as long as the
+        # server: out of the cyclic collector's reach, a full collection no longer scans it, which took ~130 ms
+        # with every request on the event loop waiting (the p99 stalls of benchmarks/api_load.py on PostgreSQL)
+        gc.collect()
+        gc.freeze()
         try:
             yield
         finally:
+            gc.unfreeze()  # an app made and stopped in a longer-lived process (the tests) leaves it as it was
             viewer.shutdown(_app)  # the viser server, if a /viewer/ request started one
             if _app.state.async_engine is not None:
                 await _app.state.async_engine.dispose()
