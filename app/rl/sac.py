@@ -92,13 +92,15 @@ class SACConfig:
     other (benchmarks/corner_probe.py shows such traps)"""
 
     # warm starts (app.rl.train: init_from; not in the paper, which trained every brain from scratch)
-    warm_start_anchor: float = 1.0
+    warm_start_anchor: float = 0.3
     """weight of a behaviour-cloning term that pulls a warm-started actor's mean action toward its source
     brain's: actor loss += weight · mean|Q| · gap, the gap shaped by `warm_start_anchor_shape` (action units,
     summed over the muscles; mean|Q| makes the weight independent of the reward's scale, as in TD3+BC).
     Without it a warm start from the baseline fell from 0.5 to 9–11 mm median within ~1k actor updates
     (critics fitted to one policy's narrow data point the actor the wrong way). With the squared gap 0.1 did
-    not stop that, 1 halved it, 10 held the brain; with the absolute gap (the default) 1 holds it
+    not stop that, 1 halved it, 10 held the brain; with the absolute gap (the default) 1 holds it so close that
+    the brain returns to its source, and 0.3 (the default) lets it adapt and keep what it gains (three edits ×
+    three seeds, benchmarks/RESULTS.md, "The absolute anchor at 0.3"); 0.1 jumped to 6.7 mm after the release
     (docs/training.md, warm starts). 0 = no anchor"""
     warm_start_anchor_shape: str = "absolute"
     """the anchor's gap: "absolute" = Σ|a_mean − a_source| (L1) or "squared" = Σ(a_mean − a_source)² (L2, the
@@ -107,9 +109,9 @@ class SACConfig:
     grows only as it leaves, so the first actor updates after the release move it freely; on an edit the
     source brain already suits (a moved insertion: no room to regain), every squared variant measured jumped
     +0.14…+0.28 mm within ~125 updates and ended worse than day 0, where the absolute gap's constant pull
-    keeps each muscle at its source value until the critics' gradient for moving it outweighs the pull. Its
-    price: it also holds the brain near its source where an edit leaves room (the weakened lateral pterygoids
-    regain 54–56 % of their room against 59–71 % squared; benchmarks/RESULTS.md, "The absolute anchor")"""
+    keeps each muscle at its source value until the critics' gradient for moving it outweighs the pull. At
+    weight 1 that also held the brain near its source where an edit leaves room (the weakened lateral
+    pterygoids regained 54–56 % of their room against 59–71 % squared); at 0.3, 84–90 %"""
     warm_start_critic_share: float = 0.2
     """share of a run's budget during which an actor warm-started from a policy file (its critics start fresh)
     is held while the critics learn its values; the budget's progress is its env steps after `learning_starts`
