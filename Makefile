@@ -16,7 +16,7 @@ run: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check app tests benchmarks
-	$(BIN)/ruff format --check app tests benchmarks
+	$(BIN)/ruff format --check app tests benchmarks docs
 
 # PostgreSQL runs on this kind of machine; start it if it stopped (its tests skip, saying why, where none exists).
 # Chromium comes from Debian's packages for the browser tests (never playwright's own download).
