@@ -15,8 +15,9 @@ app.planner.training.train_plan — the same function as `posselt train` — for
 keeping the best protocol checkpoint (evaluated every 5k steps), then reports the full protocol's metrics:
 ME (1 / mean muscle tension), ROM (% of the envelope hull), Sym (1 / mean asymmetry), median error. The last
 lines give Spearman's rank correlation of the weight with each metric the paper reports a trend for, over all
-runs, its sign and the paper's. --parallel runs that many trainings side by side (one per core). The default
-recipe is `reset` (no exploration kicks), with which the figures in benchmarks/RESULTS.md ("Force
+runs, its sign and the paper's; a correlation with p ≥ SIGNIFICANCE (0.05) is reported as no trend, never as
+agreeing with the paper by its sign alone. --parallel runs that many trainings side by side (one per core).
+The default recipe is `reset` (no exploration kicks), with which the figures in benchmarks/RESULTS.md ("Force
 regularisation sweep", "Symmetry weight sweep") were measured.
 """
 
@@ -35,6 +36,8 @@ TERMS: dict[str, tuple[str, dict[str, str]]] = {
     "w_s": ("0,2.5,5,10,20", {"sym": "+", "rom": "−", "me": "+"}),
 }
 LABELS = {"me": "ME", "rom": "ROM", "sym": "Sym"}
+#: A correlation counts as a trend (the paper's or not) only below this p-value.
+SIGNIFICANCE = 0.05
 
 
 def one_run(term: str, weight: float, seed: int, minutes: float, recipe: str, warm: bool) -> dict:
@@ -95,7 +98,10 @@ def main() -> None:
     for key, sign_paper in paper.items():
         rho, p = spearmanr(swept, [r[key] for r in rows])
         sign = "+" if rho > 0 else "−"
-        verdict = "as in the paper" if sign == sign_paper else "NOT as in the paper"
+        if p >= SIGNIFICANCE:  # a sign that chance gives as often is no trend, whichever way it points
+            verdict = f"no trend at p < {SIGNIFICANCE:g} (neither the paper's nor against it)"
+        else:
+            verdict = "as in the paper" if sign == sign_paper else "NOT as in the paper"
         print(
             f"\nSpearman ρ({t}, {LABELS[key]}) = {rho:+.2f} (p = {p:.3f}): sign {sign}, paper {sign_paper} — {verdict}"
         )
