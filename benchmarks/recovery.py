@@ -24,7 +24,8 @@ beside the default; the room runs keep the default). Prints a markdown table; --
 (the variant's fields included). Each run uses one torch thread; --parallel runs that many at once (one core
 each). The runs are long (a room run is the baseline's ~45 minutes on an idle core), so --only runs one kind and
 --merge adds the runs of earlier --json files to the table (a later run of the same kind, edit and seed replaces
-an earlier one).
+an earlier one). `--edit` also takes the bone edits of EXTRA_EDITS (a right hemimandibulectomy without and with a
+fibula graft), measured beside the bar's three, not part of it.
 """
 
 from __future__ import annotations
@@ -53,13 +54,25 @@ EDITS: dict[str, list[dict]] = {
 }
 
 
+#: Edits measured on request (--edit NAME), outside the bar's three: a right hemimandibulectomy from the canine
+#: through the condyle (Brown IIc), without and with a fibula graft (docs/model.md, "Bone surgery").
+EXTRA_EDITS: dict[str, list[dict]] = {
+    f"right hemimandibulectomy, {reconstruction}": [
+        {"type": "resect_mandible", "side": "right", "from": "canine", "to": "condyle",
+         "reconstruction": reconstruction}
+    ]
+    for reconstruction in ("none", "fibula")
+}  # fmt: skip
+ALL_EDITS = {**EDITS, **EXTRA_EDITS}
+
+
 def _run(job: dict) -> dict:
     """One train_plan run in a worker process: {"edit", "seed", "kind", "day0_mm", "adapted_mm", …}."""
     from app.planner.training import train_plan
     from app.sim.edits import parse_plan
     from app.sim.reference import reference_subject
 
-    edits = parse_plan({"edits": EDITS[job["edit"]]})
+    edits = parse_plan({"edits": ALL_EDITS[job["edit"]]})
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as folder:
         trained = train_plan(
@@ -133,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     budget.add_argument("--minutes", type=float, help="wall-clock minutes per retrain instead of steps")
     ap.add_argument("--seeds", type=int, default=3, help="seeds 0…N−1 per edit")
     ap.add_argument("--edits", type=int, default=len(EDITS), help="the first N of the three edits")
-    ap.add_argument("--edit", action="append", choices=list(EDITS), help="this edit (repeatable) instead of --edits")
+    ap.add_argument("--edit", action="append", choices=list(ALL_EDITS),
+                    help="this edit (repeatable) instead of --edits; also the bone edits of EXTRA_EDITS")  # fmt: skip
     room = ap.add_mutually_exclusive_group()
     room.add_argument(
         "--room-steps", type=int, help="env steps of the from-scratch run per edit (default: the baseline's)"
