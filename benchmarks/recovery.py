@@ -227,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
 
     for r in done:
         earlier[(r["kind"], r["edit"], r["seed"])] = r
-    runs = sorted(earlier.values(), key=lambda r: (list(EDITS).index(r["edit"]), r["kind"], r["seed"]))
+    runs = sorted(earlier.values(), key=lambda r: (list(ALL_EDITS).index(r["edit"]), r["kind"], r["seed"]))
     retrains = [r for r in runs if r["kind"] == "retrain"]
     rooms: dict[str, float | None] = {r["edit"]: None for r in runs}
     for r in runs:
