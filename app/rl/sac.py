@@ -98,10 +98,10 @@ class SACConfig:
     summed over the muscles; mean|Q| makes the weight independent of the reward's scale, as in TD3+BC).
     Without it a warm start from the baseline fell from 0.5 to 9–11 mm median within ~1k actor updates
     (critics fitted to one policy's narrow data point the actor the wrong way). With the squared gap 0.1 did
-    not stop that, 1 halved it, 10 held the brain; with the absolute gap (the default) 1 holds it so close that
-    the brain returns to its source, and 0.3 (the default) lets it adapt and keep what it gains (three edits ×
-    three seeds, benchmarks/RESULTS.md, "The absolute anchor at 0.3"); 0.1 jumped to 6.7 mm after the release
-    (docs/training.md, warm starts). 0 = no anchor"""
+    not stop that, 1 halved it, 10 held the brain. With the absolute gap (the default shape) 1 holds it so
+    close that the brain returns to its source, 0.3 (the default weight) lets it adapt and keep what it gains
+    (three edits × three seeds, benchmarks/RESULTS.md, "The absolute anchor at 0.3"), and with 0.1 it jumped to
+    6.7 mm after the release (docs/training.md, warm starts). 0 = no anchor"""
     warm_start_anchor_shape: str = "absolute"
     """the anchor's gap: "absolute" = Σ|a_mean − a_source| (L1) or "squared" = Σ(a_mean − a_source)² (L2, the
     shape before 0.1.0's retrain change; configs that do not name a shape read as "squared", see
