@@ -31,6 +31,7 @@ from app.rl.sac import SACConfig, continuous_recipe, paper_recipe, reset_recipe,
 from app.rl.task import ActionSpace, Task
 from app.rl.train import Evaluation, TrainProgress, TrainResult, minimum_steps, train
 from app.sim.anatomy import Subject
+from app.sim.demonstrations import Demonstrations, envelope_demonstrations
 from app.sim.edits import Edit, apply_edits, plan_to_dict
 from app.sim.env import (
     MAX_EXCITATION_CHANGE,
@@ -115,6 +116,12 @@ def jaw_task(
     def reward_fn(distance_mm, forces_n, excitations):
         return reward_terms(distance_mm, forces_n, excitations, *weights).total
 
+    def demonstrate(seed: int, episodes: int) -> Demonstrations:
+        env_kwargs = {**weights._asdict(), "max_steps": config.max_episode_steps}
+        return envelope_demonstrations(
+            subject, base, episodes_per_endpoint=episodes, seed=seed, endpoints_mm=endpoints_mm, env_kwargs=env_kwargs
+        )
+
     box = np.full(N_MUSCLES, MAX_EXCITATION_CHANGE, np.float32)
     return Task(
         make_envs=make_envs,
@@ -128,6 +135,7 @@ def jaw_task(
         },
         env_state=vector_env_state,
         set_env_state=set_vector_env_state,
+        demonstrate=demonstrate,
     )
 
 

@@ -91,6 +91,14 @@ class SACConfig:
     +0.3 of it alone brings the incisor to 1 mm. Off-policy SAC learns from the kicked transitions as from any
     other (benchmarks/corner_probe.py shows such traps)"""
 
+    demonstration_share: float = 0.0
+    """share of each batch drawn from demonstrations the task provides (`Task.demonstrate`; the jaw's follow the
+    envelope search's own pattern to each end point, app.sim.demonstrations) instead of the replay, in a run from
+    scratch (a warm start's brain already knows the way: none there). 0 = none, the paper's SAC. They are real
+    transitions of the same env, learnt from as off-policy data; the actor sees them only through the critics"""
+    demonstration_episodes: int = 8
+    """demonstration episodes per end point (the first follows the pattern exactly, the others vary it)"""
+
     # warm starts (app.rl.train: init_from; not in the paper, which trained every brain from scratch)
     warm_start_anchor: float = 0.3
     """weight of a behaviour-cloning term that pulls a warm-started actor's mean action toward its source
@@ -156,7 +164,16 @@ class SACConfig:
             problems.append("learning_rate_floor: expected 0 < floor <= learning_rate")
         if not 0 < self.learning_rate_decay <= 1:
             problems.append(f"learning_rate_decay: expected in (0, 1], got {self.learning_rate_decay!r}")
-        for name in ("batch_size", "buffer_size", "num_envs", "max_episode_steps", "torch_threads"):
+        if not 0 <= self.demonstration_share < 1:
+            problems.append(f"demonstration_share: expected a share 0 <= share < 1, got {self.demonstration_share!r}")
+        for name in (
+            "batch_size",
+            "buffer_size",
+            "num_envs",
+            "max_episode_steps",
+            "torch_threads",
+            "demonstration_episodes",
+        ):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 problems.append(f"{name}: expected a positive whole number, got {getattr(self, name)!r}")
         if self.learning_starts < 0:

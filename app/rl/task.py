@@ -7,7 +7,10 @@ app.rl never imports the simulator.
 - `observation_scale`: what the networks multiply raw observations by (when the config scales them);
 - `reward(distance_mm, forces_n, excitations)`: the task's reward, recomputed for relabelled goals;
 - `identity`: what the brain records of the task and a checkpoint must match to be resumed (JSON-like);
-- `env_state(envs)` / `set_env_state(envs, state)`: the env's full state for bit-exact checkpoints.
+- `env_state(envs)` / `set_env_state(envs, state)`: the env's full state for bit-exact checkpoints;
+- `demonstrate(seed, episodes)` (optional): demonstration transitions for the replay
+  (`SACConfig.demonstration_share`), an object with arrays obs, actions, rewards, next_obs, terminations in the
+  replay's layout (the jaw's: app.sim.demonstrations), the same for the same seed.
 """
 
 from __future__ import annotations
@@ -57,3 +60,4 @@ class Task:
     identity: Mapping[str, Any]
     env_state: Callable[[Any], dict[str, Any]]
     set_env_state: Callable[[Any, dict[str, Any]], None]
+    demonstrate: Callable[[int, int], Any] | None = None

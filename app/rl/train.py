@@ -22,6 +22,10 @@ app.planner.training.jaw_task), so the loop knows no simulator. What it guarante
   cannot talk it out of what it knew. Both follow the budget's progress (`Trainer.budget_progress`), so a short
   retrain adapts as a long one does, only less far; `minimum_steps` is the smallest step budget that moves the
   actor at all.
+- Demonstrations (``config.demonstration_share`` > 0, runs from scratch only): the task's
+  ``demonstrate(seed, episodes)`` transitions (the jaw's: app/sim/demonstrations.py) fill that share of every
+  batch, the rest from the replay. Built from the run's seed alone, so a resumed run rebuilds the same ones;
+  the brain's metadata records how many and which end points.
 
 Observations enter the replay raw (mm, mm/s); the networks apply the config's scaling, so relabelled targets
 and stored transitions stay in env units.
@@ -42,13 +46,14 @@ import numpy as np
 import torch
 
 from app.rl import checkpoint as checkpoints
-from app.rl.buffer import ReplayBuffer, relabel_to_final_goal
+from app.rl.buffer import ReplayBuffer, Transitions, relabel_to_final_goal
 from app.rl.errors import TrainingError
 from app.rl.policy import Policy
 from app.rl.sac import SAC, Batch, SACConfig
 from app.rl.task import Task
 from app.version import code_version
 
+_TRANSITION_FIELDS = ("obs", "actions", "rewards", "next_obs", "terminations")  # Transitions' order
 RECENT_EPISODES = 100  # the progress report's median final distance is over this many latest episodes
 RATE_WINDOW_S = 30.0
 
@@ -156,6 +161,8 @@ class Trainer:
         self.budget_s: float | None = None
         self.last_update = None
         self.lineage: list[dict[str, Any]] = []
+        self.demonstrations: Transitions | None = None  # `load_demonstrations`: a fixed share of every batch
+        self.demonstrated: dict[str, Any] = {}  # what the brain records of them
 
     # -- one vector step ---------------------------------------------------------------------------------------
     def _kick(self, actions: np.ndarray) -> None:
@@ -214,11 +221,18 @@ class Trainer:
 
     def update(self) -> None:
         cfg = self.config
-        idx = self.buffer.sample_indices(self.rng, cfg.batch_size)
+        shown = 0 if self.demonstrations is None else round(cfg.demonstration_share * cfg.batch_size)
+        idx = self.buffer.sample_indices(self.rng, cfg.batch_size - shown)
         transitions = self.buffer.transitions(idx)
         if cfg.relabel_ratio > 0:
             transitions = relabel_to_final_goal(
                 self.buffer, idx, transitions, cfg.relabel_ratio, self.rng, self._relabelled_reward
+            )
+        if shown:
+            demo = self.demonstrations
+            rows = self.rng.integers(0, len(demo.rewards), size=shown)
+            transitions = Transitions(
+                *(np.concatenate([getattr(transitions, k), getattr(demo, k)[rows]]) for k in _TRANSITION_FIELDS)
             )
         dev = self.device
         batch = Batch(
@@ -232,6 +246,20 @@ class Trainer:
         self.last_update = self.agent.update(batch, update_actor=update_actor, anchor_weight=self.anchor_weight())
         self.updates += 1
         self.actor_updates += int(update_actor)
+
+    def load_demonstrations(self) -> None:
+        """The task's demonstrations (`SACConfig.demonstration_share` of every batch from now on), rebuilt from the
+        seed alone, so a resumed run draws the same ones."""
+        cfg = self.config
+        if self.task.demonstrate is None:
+            raise TrainingError("demonstration_share: this task offers no demonstrations (Task.demonstrate)")
+        demo = self.task.demonstrate(self.seed, cfg.demonstration_episodes)
+        self.demonstrations = Transitions(*(np.asarray(getattr(demo, k), np.float32) for k in _TRANSITION_FIELDS))
+        self.demonstrated = {
+            "transitions": len(self.demonstrations.rewards),
+            "endpoints": list(getattr(demo, "endpoints", ())),
+            "share": cfg.demonstration_share,
+        }
 
     # -- the warm start's schedule, on the budget's progress --------------------------------------------------
     def set_budget(self, total_steps: int | None, budget_s: float | None) -> None:
@@ -284,6 +312,7 @@ class Trainer:
             "training_seconds": round(self.elapsed_s, 3),
             "torch_version": torch.__version__,
             "lineage": list(self.lineage),
+            **({"demonstrations": dict(self.demonstrated)} if self.demonstrated else {}),
         }
 
     def policy(self) -> Policy:
@@ -388,6 +417,8 @@ def train(
         trainer.load_checkpoint(checkpoint)
     elif init_from is not None:
         trainer.warm_start(Path(init_from))
+    if config.demonstration_share > 0 and not trainer.warm_started:
+        trainer.load_demonstrations()
     budget_s = None if minutes is None else 60.0 * minutes
     trainer.set_budget(total_steps, budget_s)
     evaluation_seconds: list[float] = []  # how long each evaluation took (the ETA's cost of those to come)

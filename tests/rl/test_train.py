@@ -3,6 +3,7 @@ warm starts, and a real jaw learning to reach a target."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -88,8 +89,9 @@ def assert_checkpoints_identical(path_a, path_b):
         {"keep_state_across_episodes": False, "relabel_ratio": 0.2},
         {"num_envs": 1, "updates_per_step": 1.0},
         {"keep_state_across_episodes": False, "exploration_kick": 0.2, "autotune": True},
+        {"keep_state_across_episodes": False, "demonstration_share": 0.25, "demonstration_episodes": 2},
     ],
-    ids=["continuous", "reset-each-episode+relabel", "paper-one-jaw", "explore-kicks"],
+    ids=["continuous", "reset-each-episode+relabel", "paper-one-jaw", "explore-kicks", "demonstrations"],
 )
 def test_resuming_from_a_checkpoint_is_bit_exact_on_cpu(tmp_path, overrides):
     config = SACConfig(**{**TINY.to_dict(), **overrides})
@@ -245,6 +247,45 @@ def test_the_eta_counts_the_evaluations_still_to_come_at_what_they_have_cost():
 def test_a_run_needs_a_budget():
     with pytest.raises(TrainingError, match="total_steps or minutes"):
         train(TINY)
+
+
+# -- demonstrations ------------------------------------------------------------------------------------------
+DEMO = SACConfig(**{**TINY.to_dict(), "demonstration_share": 0.25, "demonstration_episodes": 2})
+
+
+def test_demonstrations_fill_their_share_of_every_batch_of_a_run_from_scratch(monkeypatch):
+    trainer = make_trainer(DEMO)
+    trainer.load_demonstrations()
+    shown = trainer.demonstrations
+    batches = []
+    update = trainer.agent.update
+    monkeypatch.setattr(trainer.agent, "update", lambda batch, **kw: (batches.append(batch), update(batch, **kw))[1])
+    while trainer.updates < 3:
+        trainer.step()
+    assert len(batches) == 3
+    for batch in batches:
+        obs = batch.obs.numpy()
+        assert obs.shape[0] == DEMO.batch_size
+        from_demos = [any(np.array_equal(row, d) for d in shown.obs) for row in obs]
+        assert from_demos[-8:] == [True] * 8  # a quarter of 32, after the replay's rows
+        assert not any(from_demos[:-8])  # the replay holds only this run's own transitions
+    meta = trainer.policy().metadata["demonstrations"]
+    assert meta["transitions"] == len(shown.rewards) > 0 and "MO" in meta["endpoints"] and "E" not in meta["endpoints"]
+
+
+def test_a_warm_start_trains_without_demonstrations(tmp_path):
+    path = train(TINY, total_steps=200).policy.save(tmp_path / "brain.pt")
+    result = train(DEMO, total_steps=200, init_from=path)
+    assert "demonstrations" not in result.policy.metadata
+    assert "demonstrations" in train(DEMO, total_steps=100).policy.metadata
+
+
+def test_demonstrations_need_a_task_that_offers_them():
+    task = dataclasses.replace(jaw_task(DEMO, endpoints_mm=ENDPOINTS), demonstrate=None)
+    with pytest.raises(TrainingError, match="demonstration_share: this task offers no demonstrations"):
+        _train(DEMO, task, total_steps=100)
+    with pytest.raises(ValueError, match="demonstration_share: expected a share"):
+        SACConfig(demonstration_share=1.0)
 
 
 # -- warm start ------------------------------------------------------------------------------------------------
