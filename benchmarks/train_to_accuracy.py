@@ -122,11 +122,12 @@ def run_recipe(name: str, config: SACConfig, minutes: float, eval_every_s: float
     log = []
     t_eval = [0.0]
 
-    def evaluate(policy: Policy) -> float:
+    def evaluate(policy: Policy) -> tuple[float, dict]:
         t0 = time.perf_counter()
         score = protocol(policy)
         t_eval[0] += time.perf_counter() - t0
-        return score
+        per_target = {n: round(float(d), 3) for n, d in zip(protocol.names, protocol.last_per_target_mm, strict=True)}
+        return score, {"per_target_mm": per_target}
 
     def progress(p: TrainProgress) -> bool:
         if p.last_evaluation is not None and (not log or log[-1]["score_mm"] != p.last_evaluation):
@@ -162,7 +163,13 @@ def run_recipe(name: str, config: SACConfig, minutes: float, eval_every_s: float
         progress_every_s=1.0,
     )
     evaluations = [
-        {"elapsed_s": e.elapsed_s, "steps": e.steps, "updates": e.updates, "score_mm": e.score}
+        {
+            "elapsed_s": e.elapsed_s,
+            "steps": e.steps,
+            "updates": e.updates,
+            "score_mm": e.score,
+            "per_target_mm": (e.details or {}).get("per_target_mm", {}),
+        }
         for e in result.evaluations
     ]
     train_s = result.elapsed_s - t_eval[0]
@@ -225,6 +232,41 @@ def print_table(results: list[dict]) -> None:
         )
 
 
+def corners(evaluation: dict) -> dict[str, float]:
+    """The eight end points' final distances (mm) of one evaluation (targets named by ENDPOINT_NAMES)."""
+    per_target = evaluation.get("per_target_mm", {})
+    return {n: per_target[n] for n in ENDPOINT_NAMES if n in per_target}
+
+
+def print_corner_table(results: list[dict], after_min: float) -> None:
+    """Per run: the evaluation with the lowest mean over all targets (what `--select mean` keeps), its median,
+    MO, PR and worst end point; and, over the evaluations after `after_min` minutes, how many had all eight end
+    points within 1 mm, and the ranges of MO and PR."""
+    print(f"\n| recipe | seed | best mean (mm) | its median | its MO | its PR | its worst end point | "
+          f"evaluations after {after_min:g} min with all 8 end points ≤ 1 mm | MO after | PR after |")  # fmt: skip
+    print("|---|---|---:|---:|---:|---:|---|---|---|---|")
+    for r in results:
+        scored = [e for e in r["evaluations"] if e.get("per_target_mm")]
+        if not scored:
+            continue
+        best = min(scored, key=lambda e: float(np.mean(list(e["per_target_mm"].values()))))
+        c = corners(best)
+        worst = max(c, key=c.get)
+        late = [e for e in scored if e["elapsed_s"] >= 60 * after_min]
+        reached = sum(max(corners(e).values()) <= 1.0 for e in late)
+        mo = [corners(e).get("MO", np.nan) for e in late]
+        pr = [corners(e).get("PR", np.nan) for e in late]
+
+        def span(values):
+            return f"{min(values):.2f}–{max(values):.2f}" if values else "—"
+
+        print(
+            f"| {r['recipe']} | {r['seed']} | {np.mean(list(best['per_target_mm'].values())):.2f} | "
+            f"{best['score_mm']:.2f} | {c.get('MO', np.nan):.2f} | {c.get('PR', np.nan):.2f} | "
+            f"{worst} {c[worst]:.2f} | {reached} of {len(late)} | {span(mo)} | {span(pr)} |"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--recipes", default="shipped,paper", help="comma-separated: shipped, reset, continuous, paper")
@@ -236,10 +278,12 @@ def main() -> None:
     ap.add_argument("--label", default="", help="appended to recipe names in the table")
     ap.add_argument("--out", default="", help="write all figures as JSON here")
     ap.add_argument("--table", nargs="+", metavar="JSON", help="only print the table of earlier --out files")
+    ap.add_argument("--corners-after-min", type=float, default=15.0, help="the corner table's late window")
     args = ap.parse_args()
     if args.table:
         results = [r for path in args.table for r in json.load(open(path))]
         print_table(results)
+        print_corner_table(results, args.corners_after_min)
         return
     overrides = overrides_from(args.set)
     torch.set_num_threads(1)
@@ -253,6 +297,7 @@ def main() -> None:
     load = os.getloadavg()[0]
     print(f"\nload average at the end: {load:.1f} on {os.cpu_count()} cores (other work slows every figure)\n")
     print_table(results)
+    print_corner_table(results, args.corners_after_min)
     if args.out:
         with open(args.out, "w") as f:
             json.dump(results, f, indent=1)
