@@ -288,11 +288,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument(
         "--recipe",
         default="shipped",
-        choices=["shipped", "reset", "continuous", "paper", "explore", "quick"],  # the last two: deprecated names
-        metavar="{shipped,reset,continuous,paper}",
+        choices=["shipped", "reset", "continuous", "paper", "demonstrated", "explore", "quick"],  # last two: deprecated
+        metavar="{shipped,reset,continuous,paper,demonstrated}",
         help="shipped (default): reset + exploration kicks + a tenth of episodes aimed at an end point; "
         "reset: 16 jaws at 0.125 updates per env step, every episode from ICP; continuous: 8 jaws at 0.25, the "
-        "jaw carried on across episodes; paper: Abdi et al. 2020's, observations scaled",
+        "jaw carried on across episodes; paper: Abdi et al. 2020's, observations scaled; demonstrated: shipped + a "
+        "tenth of every batch from the envelope's demonstrations (reaches the corners, slower to a 1 mm median)",
     )
     t.add_argument("--checkpoint", help="checkpoint file: written periodically, resumed when it exists")
     t.add_argument(

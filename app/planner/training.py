@@ -27,7 +27,14 @@ from app.planner.protocol import run_protocol
 from app.rl import checkpoint as checkpoints
 from app.rl.errors import TrainingError
 from app.rl.policy import Policy
-from app.rl.sac import SACConfig, continuous_recipe, paper_recipe, reset_recipe, shipped_recipe
+from app.rl.sac import (
+    SACConfig,
+    continuous_recipe,
+    demonstrated_recipe,
+    paper_recipe,
+    reset_recipe,
+    shipped_recipe,
+)
 from app.rl.task import ActionSpace, Task
 from app.rl.train import Evaluation, TrainProgress, TrainResult, minimum_steps, train
 from app.sim.anatomy import Subject
@@ -54,6 +61,7 @@ RECIPES: dict[str, Callable[..., SACConfig]] = {
     "reset": reset_recipe,  # 16 jaws at 0.125 updates per env step, every episode from ICP
     "continuous": continuous_recipe,  # 8 jaws at 0.25, the jaw carried on across episodes
     "paper": paper_recipe,  # Abdi et al. 2020's, observations scaled
+    "demonstrated": demonstrated_recipe,  # shipped + a tenth of every batch from the envelope's demonstrations
 }
 #: Deprecated names still accepted (older jobs and brain cards carry them): alias -> recipe.
 DEPRECATED_RECIPES: dict[str, str] = {"explore": "shipped", "quick": "reset"}

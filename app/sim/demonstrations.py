@@ -5,11 +5,12 @@ Why: a brain trained from scratch stops ~2–3 mm short of maximal opening or pr
 corners; benchmarks/RESULTS.md, "Training runs from scratch"). The envelope search (app.sim.envelope) has
 already found, for this jaw, a pattern of excitations that holds the incisor at each end point, and the path that
 gets there from ICP (the dentist's: closers silent first, or the pattern whole). Driving the env toward that
-pattern at its rate limit (±0.1 excitation per step) reaches every end point but E within 0.1 mm in 10–50
-steps (E is a ridge no static pattern holds: its demonstration would not end there, so there is none; nor is
-there one for an end point the episode is too short to reach). These
-are real transitions of the same env — its dynamics, its reward — so SAC stays SAC: the critics learn from them
-as from any other off-policy data, and the actor is pulled toward them only through the critics (no cloning term).
+pattern at its rate limit (±0.1 excitation per step) reaches every end point of the reference but E within 0.1 mm
+in 8–30 steps, and all eight of dynjaw's (E within 0.7 mm). The reference's E is a ridge no static pattern holds:
+its demonstration would not end there, so there is none; nor is there one for an end point the episode is too
+short to reach. These are real transitions of the same env — its dynamics, its reward — so SAC stays SAC: the
+critics learn from them as from any other off-policy data, and the actor is pulled toward them only through the
+critics (no cloning term).
 
 What an episode is: the env reset at ICP with the target at the base subject's end point (what training asks
 for); each step's action is the clipped step toward the pattern (with the closers silent over the first

@@ -17,6 +17,7 @@ from app.rl.sac import (
     Batch,
     SACConfig,
     SoftQNetwork,
+    demonstrated_recipe,
     learning_rate_at,
     per_critic_optimizer_state,
     polyak_update,
@@ -66,6 +67,12 @@ def test_the_shipped_recipe_is_the_reset_recipe_with_exploration_kicks_and_an_en
     assert (reset.exploration_kick, reset.endpoint_fraction) == (0.0, 0.0)
     assert (shipped.exploration_kick, shipped.endpoint_fraction, shipped.autotune) == (0.05, 0.1, False)
     assert shipped == reset_recipe(exploration_kick=0.05, endpoint_fraction=0.1)
+    assert shipped.demonstration_share == 0.0  # demonstrations are their own recipe's
+
+
+def test_the_demonstrated_recipe_is_the_shipped_recipe_with_a_tenth_of_each_batch_from_demonstrations():
+    assert demonstrated_recipe() == shipped_recipe(demonstration_share=0.1)
+    assert demonstrated_recipe(batch_size=64).batch_size == 64
 
 
 def test_every_config_field_has_a_docstring():
