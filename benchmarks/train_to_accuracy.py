@@ -269,7 +269,11 @@ def print_corner_table(results: list[dict], after_min: float) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--recipes", default="shipped,paper", help="comma-separated: shipped, reset, continuous, paper")
+    ap.add_argument(
+        "--recipes",
+        default="shipped,paper",
+        help="comma-separated names from app.planner.training.RECIPES (shipped, reset, continuous, paper, demonstrated)",
+    )
     ap.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget per recipe")
     ap.add_argument("--eval-every-s", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
