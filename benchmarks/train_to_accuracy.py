@@ -272,7 +272,7 @@ def main() -> None:
     ap.add_argument(
         "--recipes",
         default="shipped,paper",
-        help="comma-separated names from app.planner.training.RECIPES (shipped, reset, continuous, paper, demonstrated)",
+        help="comma-separated names of app.planner.training.RECIPES: shipped, reset, continuous, paper, demonstrated",
     )
     ap.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget per recipe")
     ap.add_argument("--eval-every-s", type=float, default=30.0)
