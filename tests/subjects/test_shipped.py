@@ -108,7 +108,7 @@ def test_dynjaws_baseline_brain_ships_with_its_card_for_its_current_model(dynjaw
     current = shipped_subject("dynjaw").model_hash()
 
     assert card["model_hash"] == current and policy.metadata["model_hash"] == current
-    assert card["edits"] == [] and card["recipe"] == "shipped"
+    assert card["edits"] == [] and card["recipe"] == "demonstrated"  # docs/training.md, "dynjaw's"
     assert path.stat().st_size < 1_000_000  # like the reference's (~350 kB)
 
 
@@ -118,7 +118,6 @@ def test_dynjaws_baseline_brain_is_sub_millimetre_on_its_own_protocol(dynjaw_bra
                                                                abs=CROSS_CPU_TOLERANCE_MM)  # fmt: skip
 
 
-@pytest.mark.xfail(strict=True, reason="the shipped brain stops 2.3 mm short of PR and 2.2 mm of MO (docs/training.md)")
 def test_dynjaws_baseline_brain_reaches_all_eight_end_points_within_1_5_mm(dynjaw_protocol):
     errors = {t["name"]: t["error_mm"] for t in dynjaw_protocol["per_target"]}
 
