@@ -287,11 +287,11 @@ def demonstrated_recipe(**overrides) -> SACConfig:
     """`shipped_recipe` with a tenth of every batch from the envelope's demonstrations (`demonstration_share` 0.1;
     app/sim/demonstrations.py), for a brain from scratch that must reach the corners.
 
-    Why (benchmarks/RESULTS.md, "Demonstrations from the envelope": 40 min, two seeds each, four runs side by
-    side): after 15 min, MO read 0.02–1.3 mm and PR 0.01–0.9 mm (one evaluation 8.7) against 1.6–5.3 and 1.6–7.2
-    with the shipped recipe, whose evaluations never had all eight end points within 1 mm (0 of 50; 11 of 50 with
-    demonstrations). The price is the interior: the median reached 1 mm later (32 min on one seed, not at all on
-    the other, against 20–24 min) and its best was 0.80–1.06 mm against 0.52–0.56 mm.
+    Why (benchmarks/RESULTS.md, "Demonstrations from the envelope": 40 min from scratch, four seeds against two of
+    `shipped`): the best-by-mean brain had MO and PR within 1 mm on every seed (0.13–0.99 and 0.03–0.28 mm;
+    `shipped` 2.1–2.8 and 2.0–3.0) and all eight end points within 1.5 mm; after 15 min 24 of 100 evaluations
+    had all eight within 1 mm (`shipped`: 0 of 50). The price is the interior: side by side, the median reached
+    1 mm 12 min later or not in 40 min, and the last evaluations read 1.15–1.23 mm against 0.85–0.93 mm.
     """
     base = shipped_recipe(demonstration_share=0.1)
     return replace(base, **overrides)
