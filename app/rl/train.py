@@ -38,7 +38,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +53,7 @@ from app.rl.sac import SAC, Batch, SACConfig
 from app.rl.task import Task
 from app.version import code_version
 
-_TRANSITION_FIELDS = ("obs", "actions", "rewards", "next_obs", "terminations")  # Transitions' order
+_TRANSITION_FIELDS = tuple(f.name for f in fields(Transitions))  # in Transitions' order
 RECENT_EPISODES = 100  # the progress report's median final distance is over this many latest episodes
 RATE_WINDOW_S = 30.0
 
