@@ -18,12 +18,15 @@ of the block's and the condyles' `connect` rows), in N.
 
 On a resected mandible (`Subject.resection`): a side whose condyle went with the resection has no condyle
 `connect` (its scar springs are passive forces, in qfrc_smooth like the muscles' passive force), so its TMJ load
-is None, with the reason in `not_computed`. A jaw on one joint turns freely about the line through its condyle and
-the bite point; a frictionless block pushes along the tooth's axis only, and no elevator pattern then balances that
-turn (the programme is infeasible), so such a jaw — and one whose resection detached every elevator of one side,
-even with a condyle-bearing graft (`one_sided`) — bites on a block of friction `ONE_CONDYLE_BITE_FRICTION` (a
-tooth on a textured transducer; the least that holds the reference's right hemimandibulectomy's molar bite is
-about 0.3), which the result's `friction` states. A bite point no pattern holds even so is None, with the reason.
+is None, with the reason in `not_computed`. Held by the block and one condyle, such a jaw can still turn about
+the line through them; a whole jaw's second condyle takes that turn, here the scar does, as it does in motion: the
+programme lets the jaw move along the ways its holding rows leave free (each normalised to 1 mm of the scar's jaw
+point, its force change linearised at the pose, by up to `SCAR_BITE_TRAVEL_MM`), and the simulation starts from
+the pose the programme found. The reference's right canine → condyle resection holds its bites with 2–5 mm of scar
+travel, on the frictionless block. A jaw that keeps both joints but lost every elevator of one side (a
+condyle-bearing graft, `one_sided`) has no scar to take the turn: it bites on a block of friction
+`ONE_SIDED_BITE_FRICTION` (a tooth on a textured transducer; about the least that holds such a molar bite), which
+the result's `friction` states. A bite point no pattern holds even so is None, with the reason.
 A bite point on removed bone (its first molar among the teeth without
 contact, or the incisor point on a midline cut) is not bitten on: its force is None, with the reason.
 """
@@ -41,7 +44,7 @@ from app.sim.anatomy import CLOSERS, MUSCLE_NAMES, Subject
 from app.sim.build import MM, build_mjcf
 from app.sim.resection import condyle_resected, condyle_resected_reason, point_on_removed_bone
 
-BITE_ALGORITHM_VERSION = 1
+BITE_ALGORITHM_VERSION = 2  # 2: a scar-held jaw's bite takes the scar's reaction
 BITE_BLOCK_MM = 5.0  # interincisal gap: lower incisor tip below the upper incisal edge
 BITE_FRICTION = 0.0  # frictionless: the block pushes only along the tooth's axis
 BITE_POINTS: tuple[str, ...] = ("incisor", "molar_left", "molar_right")
@@ -51,7 +54,10 @@ BITE_POINTS: tuple[str, ...] = ("incisor", "molar_left", "molar_right")
 VERIFY_S = 0.05
 BLOCK_SOLREF = (0.002, 1.0)
 BLOCK_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
-ONE_CONDYLE_BITE_FRICTION = 0.3
+ONE_SIDED_BITE_FRICTION = 0.3
+# How far the programme may move the scar's jaw point from the bite pose (mm): a bound on the linearisation, not on
+# the bite; the reference's resections stay well inside it (2-5 mm)
+SCAR_BITE_TRAVEL_MM = 10.0
 ELEVATORS: tuple[str, ...] = CLOSERS
 SIDES = ("left", "right")
 
@@ -72,14 +78,20 @@ def guided_sides(subject: Subject) -> tuple[str, ...]:
     return tuple(s for s in SIDES if not condyle_resected(subject, s))
 
 
+def held_by_scar(subject: Subject) -> bool:
+    """Whether a resection left a side held by scar-tissue springs where its condyle was (`Resection.scar_springs`):
+    the bite programme then lets the jaw move against them (`optimal_pattern`'s `scar_reaction`)."""
+    return subject.resection is not None and bool(subject.resection.scar_springs)
+
+
 def one_sided(subject: Subject) -> bool:
-    """Whether a resection left the jaw held or closed from one side only: a condyle gone, or every elevator of one
-    side detached (a condyle-bearing graft keeps both joints, but with one side's closers gone no pattern balances
-    the jaw's turn about the bite point on a frictionless block either)."""
-    if subject.resection is None:
+    """Whether a resection left the jaw closed from one side with nothing on the other to take its turn about the
+    bite point: every elevator of one side detached while both joints stay on their guides (a condyle-bearing graft).
+    No elevator pattern balances that turn on a frictionless block; such a jaw bites on a block of friction
+    ONE_SIDED_BITE_FRICTION. A jaw whose condyle was resected is held on that side by its scar, whose reaction
+    takes the turn (`held_by_scar`): it bites on the frictionless block, like a whole jaw."""
+    if subject.resection is None or held_by_scar(subject):
         return False
-    if len(guided_sides(subject)) < len(SIDES):
-        return True
     return any(all(subject.muscle(n).removed for n in ELEVATORS if n.startswith(side[0])) for side in SIDES)
 
 
@@ -209,10 +221,58 @@ def _tangents(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t1, np.cross(axis, t1)
 
 
-def optimal_pattern(model: mujoco.MjModel, qpos: np.ndarray, axis: np.ndarray, friction: float = BITE_FRICTION):
+def _scar_modes(model: mujoco.MjModel, qpos: np.ndarray, jac: np.ndarray, dofs: np.ndarray):
+    """The ways the held jaw can still move at the bite pose (the null space of the holding rows), as far as they
+    stretch the scar: each mode (a qvel-space direction, SI) moves the scar's jaw point by 1 mm, the modes'
+    displacements orthonormal; with each mode the passive generalised force's change per mm of it (N, N·m).
+    A mode that does not move the scar point is left out (nothing of the scar holds it)."""
+    scar_sites = [
+        i for i in range(model.nsite) if model.site(i).name.startswith("scar_") and model.site(i).name.endswith(".jaw")
+    ]
+    if not scar_sites:
+        return np.zeros((model.nv, 0)), np.zeros((model.nv, 0))
+    _, sv, vt = np.linalg.svd(jac[:, dofs])
+    rank = int(np.sum(sv > 1e-9 * sv[0]))
+    null = np.zeros((model.nv, len(dofs) - rank))
+    null[dofs] = vt[rank:].T
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    mujoco.mj_forward(model, data)
+    jacp = np.zeros((3, model.nv))
+    mujoco.mj_jacSite(model, data, jacp, None, scar_sites[0])
+    moved = jacp @ null / MM  # mm of scar-point travel per unit of each null vector
+    if not moved.shape[1]:
+        return np.zeros((model.nv, 0)), np.zeros((model.nv, 0))
+    _, sd, wt = np.linalg.svd(moved, full_matrices=False)
+    keep = sd > 1e-6 * max(float(sd.max(initial=0.0)), 1e-12)
+    modes = null @ wt[keep].T / sd[keep]  # each: 1 mm of scar-point travel, orthonormal displacements
+    step_mm = 0.05
+    columns = []
+    for k in range(modes.shape[1]):
+        ends = []
+        for sign in (1.0, -1.0):  # a central difference over +-step_mm
+            q = qpos.copy()
+            mujoco.mj_integratePos(model, q, sign * step_mm * modes[:, k], 1.0)
+            data.qpos[:] = q
+            mujoco.mj_forward(model, data)
+            ends.append(data.qfrc_smooth.copy())
+        columns.append((ends[0] - ends[1]) / (2.0 * step_mm))
+    return modes, np.array(columns).T.reshape(model.nv, modes.shape[1])
+
+
+def optimal_pattern(
+    model: mujoco.MjModel,
+    qpos: np.ndarray,
+    axis: np.ndarray,
+    friction: float = BITE_FRICTION,
+    scar_reaction: bool = False,
+):
     """The elevator pattern maximising the bite force along `axis` at the fixed pose (the linear programme).
 
-    Returns the full 24-muscle pattern and the programme's bite force (N)."""
+    `scar_reaction`: the jaw may also move in the ways its holding rows leave free, by up to SCAR_BITE_TRAVEL_MM of
+    the scar's jaw point, the scar springs' force changing with it (linearised at the pose): the reaction a scar
+    gives when the bite pulls the jaw against it. Returns the full 24-muscle pattern, the programme's bite force (N)
+    and the pose the jaw holds the bite at (qpos; the bite pose moved along those ways)."""
     data = mujoco.MjData(model)
     data.qpos[:] = qpos
     mujoco.mj_forward(model, data)
@@ -240,11 +300,13 @@ def optimal_pattern(model: mujoco.MjModel, qpos: np.ndarray, axis: np.ndarray, f
         ]
     )
     jac = data.efc_J.reshape(data.nefc, model.nv)[active]
-    n_e, n_f = len(elevators), len(active)
+    modes, stiffness = _scar_modes(model, qpos, jac, dofs) if scar_reaction else (np.zeros((model.nv, 0)),) * 2
+    n_e, n_f, n_m = len(elevators), len(active), modes.shape[1]
     n_free = n_f - len(rows["limit"])
+    n_x = n_e + n_f + n_m
 
-    def force_on_jaw(key: str) -> np.ndarray:  # (3, n_e + n_f): the connect's world force on the jaw
-        out = np.zeros((3, n_e + n_f))
+    def force_on_jaw(key: str) -> np.ndarray:  # (3, n_x): the connect's world force on the jaw
+        out = np.zeros((3, n_x))
         for k, i in enumerate(rows[key]):
             out[k, n_e + int(np.flatnonzero(active == i)[0])] = 1.0
         return out
@@ -258,9 +320,12 @@ def optimal_pattern(model: mujoco.MjModel, qpos: np.ndarray, axis: np.ndarray, f
         a_ub += [t @ bite - friction * axial, -(t @ bite) - friction * axial]
     a_ub.append(-axial)
     problem = {
-        "A_eq": np.hstack([np.array(columns).T, jac.T])[dofs],
+        "A_eq": np.hstack([np.array(columns).T, jac.T, stiffness])[dofs],
         "b_eq": -base[dofs],
-        "bounds": [(0.0, 1.0)] * n_e + [(None, None)] * n_free + [(0.0, None)] * (n_f - n_free),
+        "bounds": [(0.0, 1.0)] * n_e
+        + [(None, None)] * n_free
+        + [(0.0, None)] * (n_f - n_free)
+        + [(-SCAR_BITE_TRAVEL_MM, SCAR_BITE_TRAVEL_MM)] * n_m,
         "method": "highs",
     }
     res = linprog(-axial, A_ub=np.array(a_ub), b_ub=np.zeros(len(a_ub)), **problem)
@@ -274,7 +339,7 @@ def optimal_pattern(model: mujoco.MjModel, qpos: np.ndarray, axis: np.ndarray, f
     res = minimize(
         lambda x: float(x[:n_e] @ x[:n_e]),
         res.x,
-        jac=lambda x: np.concatenate([2.0 * x[:n_e], np.zeros(n_f)]),
+        jac=lambda x: np.concatenate([2.0 * x[:n_e], np.zeros(n_f + n_m)]),
         bounds=problem["bounds"],
         constraints=[
             {"type": "eq", "fun": lambda x: problem["A_eq"] @ x - problem["b_eq"], "jac": lambda x: problem["A_eq"]},
@@ -287,7 +352,10 @@ def optimal_pattern(model: mujoco.MjModel, qpos: np.ndarray, axis: np.ndarray, f
         raise BiteForceError(f"the least-effort maximal pattern was not found: {res.message}")
     pattern = np.zeros(24)
     pattern[elevators] = np.clip(res.x[:n_e], 0.0, 1.0)
-    return pattern, float(axial @ res.x)
+    held = qpos.copy()
+    if n_m:
+        mujoco.mj_integratePos(model, held, modes @ res.x[n_e + n_f :], 1.0)
+    return pattern, float(axial @ res.x), held
 
 
 def _settle(model: mujoco.MjModel, qpos: np.ndarray, pattern: np.ndarray, axis: np.ndarray) -> dict:
@@ -321,13 +389,14 @@ def compute_bite_force(subject: Subject, friction: float | None = None) -> dict:
     `tmj_right_n` are the largest load on that joint over the three bites; `bites` holds each bite's detail. On a
     resected jaw a figure that cannot be had (a resected bite point, a resected condyle's load, a bite no pattern
     holds) is None and `not_computed` gives each such key's reason; an unresected jaw's result has no
-    `not_computed`. `friction` None: BITE_FRICTION, or ONE_CONDYLE_BITE_FRICTION on a one-sided jaw (`one_sided`)."""
+    `not_computed`. `friction` None: BITE_FRICTION, or ONE_SIDED_BITE_FRICTION on a one-sided jaw (`one_sided`)."""
     guided = guided_sides(subject)
     if friction is None:
-        friction = ONE_CONDYLE_BITE_FRICTION if one_sided(subject) else BITE_FRICTION
+        friction = ONE_SIDED_BITE_FRICTION if one_sided(subject) else BITE_FRICTION
     if not (math.isfinite(friction) and 0.0 <= friction <= 2.0):
         raise BiteForceError("friction: expected a coefficient between 0 and 2")
     t0 = time.perf_counter()
+    scar_reaction = held_by_scar(subject)
     quat, pivot_mm, drop_mm = bite_pose(subject)
     normal = occlusal_normal(subject)
     resected = resected_bite_points(subject)
@@ -343,7 +412,7 @@ def compute_bite_force(subject: Subject, friction: float | None = None) -> dict:
             continue
         model, qpos, axis = bite_model(subject, point)
         try:
-            pattern, programme_n = optimal_pattern(model, qpos, axis, friction)
+            pattern, programme_n, held = optimal_pattern(model, qpos, axis, friction, scar_reaction)
         except BiteForceError as e:
             if subject.resection is None:
                 raise  # a whole jaw that cannot hold a bite is a fault, not a clinical finding
@@ -351,7 +420,7 @@ def compute_bite_force(subject: Subject, friction: float | None = None) -> dict:
             where = "on the jaw's one remaining joint" if len(guided) < len(SIDES) else "on the resected jaw"
             not_computed[f"{point}_n"] = f"{where}, {e}"
             continue
-        sim = _settle(model, qpos, pattern, axis)
+        sim = _settle(model, held, pattern, axis)
         tooth = tooth_point_mm(subject, point)
         gap_mm = float(-(_transform(quat, pivot_mm, tooth) - tooth) @ normal)  # how far the tooth left its contact
         tmj = {s: round(sim["tmj_n"][s], 1) if s in guided else None for s in SIDES}

@@ -378,7 +378,7 @@ def resected_bite(start="canine", reconstruction="none") -> dict:
 
 @pytest.mark.parametrize("reconstruction", ["none", "fibula"])
 def test_a_right_hemimandibulectomy_bites_on_the_left_molar_only(reconstruction):
-    from app.sim.bite import ONE_CONDYLE_BITE_FRICTION
+    from app.sim.bite import BITE_FRICTION
 
     out = resected_bite(reconstruction=reconstruction)
     reasons = out["not_computed"]
@@ -387,9 +387,11 @@ def test_a_right_hemimandibulectomy_bites_on_the_left_molar_only(reconstruction)
     assert out["tmj_right_n"] is None and "right condyle was resected" in reasons["tmj_right_n"]
     assert out["molar_left_n"] > 50.0 and out["tmj_left_n"] > 0.0
     assert out["bites"]["molar_left"]["tmj_right_n"] is None
-    assert out["friction"] == ONE_CONDYLE_BITE_FRICTION  # a frictionless block cannot hold a jaw on one joint
-    # the incisor is not on the removed bone (the cut is at the canine): bitten on, or refused for another reason
-    assert out["incisor_n"] is not None or not reasons["incisor_n"].startswith("tooth resected")
+    # the scar takes the turn a second condyle would (app.sim.bite.held_by_scar): the block stays frictionless
+    assert out["friction"] == BITE_FRICTION
+    # the incisor is not on the removed bone (the cut is at the canine): bitten on, the scar moved by the bite
+    assert out["incisor_n"] is not None and out["incisor_n"] > 50.0
+    assert "incisor_n" not in reasons
     # clinical studies report a much weaker bite after a segmental mandibulectomy, on the intact side too
     healthy = json.loads((REFERENCE_DIR / "bite_force.json").read_text())
     assert out["molar_left_n"] < healthy["molar_left_n"]

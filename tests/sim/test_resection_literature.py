@@ -10,7 +10,7 @@ import functools
 import numpy as np
 import pytest
 
-from app.sim.bite import ONE_CONDYLE_BITE_FRICTION
+from app.sim.bite import ONE_SIDED_BITE_FRICTION
 from app.sim.reference import reference_subject
 from tests.sim.test_resection import clinical_opening_mm, resected_bite
 
@@ -109,7 +109,8 @@ def test_the_resected_side_without_reconstruction_bites_nothing():
 @pytest.mark.xfail(
     strict=True,
     reason="the model's graft carries no teeth (its first molar stays on removed bone), so the grafted side has no "
-    "bite point; patients bite on the graft side through a prosthesis or implants",
+    "bite point; patients bite on the graft side through a prosthesis or implants (a tooth put back on the "
+    "reference's graft by hand bites 15.6 N, 0.075 of the intact side)",
 )
 def test_the_grafted_side_bites_about_a_third_of_the_intact_side():
     # 58.2 N on the affected side against 191.9 N on the unaffected side (Microsurgery 2017;37:101-104): 0.30; the
@@ -119,11 +120,6 @@ def test_the_grafted_side_bites_about_a_third_of_the_intact_side():
     assert grafted is not None and 0.15 < grafted / intact < 0.5
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="on one remaining joint no elevator pattern holds the model's incisor bite (the linear programme is "
-    "infeasible even at friction 0.3), while patients after a segmental resection still bite on their incisors",
-)
 @pytest.mark.parametrize("reconstruction", ["none", "fibula"])
 def test_a_resected_jaw_still_bites_on_its_incisors_less_than_a_healthy_one(reconstruction):
     # anterior occlusal force was recorded before and after partial mandibular resection and fell (Marunick M et al.,
@@ -136,7 +132,7 @@ def test_a_resected_jaw_still_bites_on_its_incisors_less_than_a_healthy_one(reco
 @pytest.mark.xfail(
     strict=True,
     reason="the model's fibula graft adds mass but no muscle: the intact side bites slightly less with it "
-    "(163.2 vs 165.4 N), where reconstructed patients bite more",
+    "(207.8 vs 208.6 N), where reconstructed patients bite more",
 )
 def test_reconstruction_leaves_a_stronger_intact_side_bite_than_none():
     # maximum voluntary bite force on the non-affected side was significantly higher in reconstructed than in
@@ -148,5 +144,5 @@ def test_a_condyle_bearing_graft_bites_on_the_intact_molar():
     # reconstructed patients bite about 190 N on the unaffected side (Microsurgery 2017;37:101-104); both joints
     # are guided but the right closers are gone, so the block needs the one-sided jaw's friction (app.sim.bite)
     out = resected_bite(reconstruction="fibula_condyle")
-    assert out["friction"] == ONE_CONDYLE_BITE_FRICTION
+    assert out["friction"] == ONE_SIDED_BITE_FRICTION
     assert out["molar_left_n"] is not None and 95.0 < out["molar_left_n"] < healthy_bite()["molar_left_n"]
