@@ -17,7 +17,13 @@ import trimesh
 from scipy.spatial import cKDTree
 
 SAMPLES = 4000
-ITERATIONS = 40
+# ICP runs until no sampled point moves more than CONVERGED_MM in an iteration (a fixed point of the trimmed
+# matching), at most MAX_ITERATIONS times. Stopping on the median residual instead (it plateaus while the transform
+# still drifts) left the dynjaw mandible's alignment wherever rounding had put it: CPUs whose numpy takes other
+# SIMD paths stopped at different iterations and filled landmarks up to 1.5 mm apart. Converged, they agree to
+# about 0.01 mm (the trimmed matching has nearby fixed points; tests/subjects/test_transfer.py).
+CONVERGED_MM = 1e-6
+MAX_ITERATIONS = 500
 
 
 @dataclass(frozen=True)
@@ -53,8 +59,9 @@ def fit_similarity(source: np.ndarray, target: np.ndarray) -> Similarity:
 
 def align(
     new_mesh: trimesh.Trimesh, reference_mesh: trimesh.Trimesh, start: Similarity | None
-) -> tuple[Similarity, float]:
-    """The similarity taking the new mesh onto the reference one, and the median residual (mm) after ICP."""
+) -> tuple[Similarity, float, int]:
+    """The similarity taking the new mesh onto the reference one, the median residual (mm) after ICP and the
+    iterations it took (MAX_ITERATIONS: it did not converge)."""
     points, _ = trimesh.sample.sample_surface(new_mesh, SAMPLES, seed=0)
     if start is None:
         ref_size = float(np.linalg.norm(np.ptp(reference_mesh.vertices, axis=0)))
@@ -63,9 +70,10 @@ def align(
         start = Similarity(np.eye(3), reference_mesh.centroid - scale * new_mesh.centroid, scale)
     tree = cKDTree(reference_mesh.vertices)
     transform = start
-    residual = np.inf
-    for _ in range(ITERATIONS):
-        moved = transform.apply(points)
+    moved = transform.apply(points)
+    iterations = 0
+    while iterations < MAX_ITERATIONS:
+        iterations += 1
         distance, index = tree.query(moved)
         keep = distance <= max(3.0 * np.median(distance), 1e-9)  # trimmed: ignore parts the reference lacks
         step = fit_similarity(moved[keep], reference_mesh.vertices[index[keep]])
@@ -74,9 +82,10 @@ def align(
             step.scale * step.rotation @ transform.translation + step.translation,
             step.scale * transform.scale,
         )
-        new_residual = float(np.median(distance))
-        if abs(residual - new_residual) < 1e-4:
-            residual = new_residual
+        new = transform.apply(points)
+        shift = float(np.max(np.linalg.norm(new - moved, axis=1)))
+        moved = new
+        if shift < CONVERGED_MM:
             break
-        residual = new_residual
-    return transform, residual
+    distance, _ = tree.query(moved)
+    return transform, float(np.median(distance)), iterations

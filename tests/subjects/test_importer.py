@@ -16,7 +16,7 @@ from app.sim.reference import reference_subject
 from app.sim.subjects import shipped_subject
 from app.subjects.errors import LandmarkError, SubjectImportError
 from app.subjects.importer import envelope_warnings, prepare_import
-from app.subjects.landmarks import LANDMARK_NAMES
+from app.subjects.landmarks import LANDMARK_NAMES, subject_landmarks
 from app.subjects.mesh_io import load_canonical
 from tests.subjects.conftest import import_args, write_bones, write_landmarks_csv, write_markups
 
@@ -144,13 +144,30 @@ def test_bad_options_are_refused_naming_the_option(reference_files, option, valu
 DYNJAW = Path(__file__).parents[2] / "app" / "sim" / "subjects" / "dynjaw"
 
 
+# The landmarks the reference fills in (teeth, capsules) come from an ICP alignment. The shipped dynjaw subject
+# was imported before that alignment ran to convergence (app.subjects.transfer: it stopped on a plateau of the
+# median residual, where rounding decided the iteration); a converged import puts them up to 0.76 mm from the
+# shipped ones, and two CPUs' converged imports agree to 0.01 mm.
+FILLED_TOLERANCE_MM = 1.0
+
+
 def test_the_dynjaw_meshes_and_amira_landmarks_import_as_the_shipped_subject():
     lines = []
     prepared = prepare_import(name="dynjaw", mandible=DYNJAW / "mandible.stl", skull=DYNJAW / "skull.stl",
                               hyoid=DYNJAW / "hyoid.stl", landmarks=DYNJAW / "landmarks", from_reference=True,
                               report=lines.append)  # fmt: skip
 
-    assert prepared.subject.to_json() == shipped_subject("dynjaw").to_json()  # the shipped subject is this import
+    # the shipped subject is this import: what the files give exactly, what the reference fills in near enough
+    shipped = shipped_subject("dynjaw")
+    ours, theirs = json.loads(prepared.subject.to_json()), json.loads(shipped.to_json())
+    for filled_fields in ("lower_contacts_mm", "capsules"):
+        ours.pop(filled_fields), theirs.pop(filled_fields)
+    assert ours == theirs
+    ours, theirs = subject_landmarks(prepared.subject), subject_landmarks(shipped)
+    assert ours.keys() == theirs.keys()
+    off = {n: float(np.linalg.norm(np.subtract(ours[n], theirs[n]))) for n in ours}
+    assert all(off[n] < 1e-6 for n in ours if n not in prepared.filled)  # the same, but for rounding
+    assert max(off[n] for n in prepared.filled) < FILLED_TOLERANCE_MM, off
     log = "\n".join(lines)
     assert "Amira landmarks: cm (detected" in log and "mirrored x → -x from the left side: rat," in log
     assert "skull: 81 piece(s)" in log and "kept as it is" in log  # open and non-manifold: a fixed bone
