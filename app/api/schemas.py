@@ -103,6 +103,11 @@ class ResectMandibleEdit(_Edit):
     from_: Annotated[Literal[resection.FROM_POSITIONS], Field(alias="from")]
     to: Literal[resection.TO_POSITIONS]
     reconstruction: Literal[resection.RECONSTRUCTIONS]
+    implants: bool | None = Field(
+        None,
+        description="true: the graft carries implant-borne teeth where the resected ones were (their occlusal "
+        "contacts and bite points); only with a graft, and only where the defect held teeth; absent: false",
+    )
 
 
 Edit = Annotated[

@@ -249,6 +249,8 @@ class Subject:
         out = _round_floats(asdict(self))
         if out["resection"] is None:  # unresected subjects keep the JSON (and model hash) they always had
             del out["resection"]
+        elif not out["resection"]["implant_teeth"]:  # as do resections without implants
+            del out["resection"]["implant_teeth"]
         return out
 
     def to_json(self, indent: int | None = None) -> str:

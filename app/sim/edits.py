@@ -120,17 +120,22 @@ class ScaleStrength:
 @dataclass(frozen=True)
 class ResectMandible:
     """Segmental mandibulectomy of one side from `from_position` to `to_position` (JSON keys "from" and "to"),
-    with a reconstruction ("none", "fibula", "fibula_condyle"): see `app/sim/resection.py`."""
+    with a reconstruction ("none", "fibula", "fibula_condyle") and, on a graft, optionally implant-borne teeth
+    where the resected ones were (`implants`): see `app/sim/resection.py`."""
 
     side: str
     from_position: str
     to_position: str
     reconstruction: str
+    implants: bool = False
     TYPE: ClassVar[str] = "resect_mandible"
 
     def to_dict(self) -> dict:
-        return {"type": self.TYPE, "side": self.side, "from": self.from_position, "to": self.to_position,
-                "reconstruction": self.reconstruction}  # fmt: skip
+        out = {"type": self.TYPE, "side": self.side, "from": self.from_position, "to": self.to_position,
+               "reconstruction": self.reconstruction}  # fmt: skip
+        if self.implants:  # absent when false: a plan without implants keeps the JSON it always had
+            out["implants"] = True
+        return out
 
 
 Edit = MoveAttachment | RemoveMuscle | ScaleStrength | ResectMandible
@@ -144,7 +149,7 @@ _FIELDS: dict[str, dict[str, bool]] = {
     MoveAttachment.TYPE: {"muscle": True, "end": True, "offset_mm": False, "to_mm": False},
     RemoveMuscle.TYPE: {"muscles": True},
     ScaleStrength.TYPE: {"muscle": True, "factor": True},
-    ResectMandible.TYPE: {"side": True, "from": True, "to": True, "reconstruction": True},
+    ResectMandible.TYPE: {"side": True, "from": True, "to": True, "reconstruction": True, "implants": False},
 }
 #: JSON key -> dataclass field, where they differ ("from" is a Python keyword)
 _ATTRS: dict[str, dict[str, str]] = {ResectMandible.TYPE: {"from": "from_position", "to": "to_position"}}
@@ -235,8 +240,10 @@ def _checked(edit: Edit, where: str) -> Edit:
             value = getattr(edit, attr)
             if not isinstance(value, str):
                 raise EditError(f"{where}.{keys.get(attr, attr)}", f"expected a name (a string), got {value!r}")
+        if not isinstance(edit.implants, bool):
+            raise EditError(f"{where}.implants", f"expected true or false, got {edit.implants!r}")
         try:
-            bone.check_combination(edit.side, edit.from_position, edit.to_position, edit.reconstruction)
+            bone.check_combination(edit.side, edit.from_position, edit.to_position, edit.reconstruction, edit.implants)
         except bone.ResectionError as exc:
             raise EditError(f"{where}.{exc.field}", exc.detail) from exc
         return edit
@@ -370,7 +377,13 @@ def _apply_one(
     if isinstance(edit, ResectMandible):
         try:
             subject, _ = bone.resect(
-                subject, edit.side, edit.from_position, edit.to_position, edit.reconstruction, jaw_mesh=jaw_mesh
+                subject,
+                edit.side,
+                edit.from_position,
+                edit.to_position,
+                edit.reconstruction,
+                jaw_mesh=jaw_mesh,
+                implants=edit.implants,
             )
         except bone.ResectionError as exc:
             raise EditError(f"{where}.{_KEYS[edit.TYPE].get(exc.field, exc.field)}", exc.detail) from exc
@@ -503,7 +516,8 @@ def describe_edit(edit: Edit) -> str:
         named = f" ({', '.join(classes)})" if classes else ""
         recon = {"none": "no reconstruction", "fibula": "fibula free-flap reconstruction",
                  "fibula_condyle": "fibula reconstruction with a condylar head"}[edit.reconstruction]  # fmt: skip
-        return f"resect the {edit.side} mandible from {start} {through}{named}, {recon}"
+        teeth = ", implant-borne teeth on the graft" if edit.implants else ""
+        return f"resect the {edit.side} mandible from {start} {through}{named}, {recon}{teeth}"
     name = muscle_description(edit.muscle)
     if isinstance(edit, ScaleStrength):
         percent = f"{edit.factor * 100:.0f}%"

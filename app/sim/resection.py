@@ -28,7 +28,10 @@ attachment or capsule point on removed bone is one in the same region (points on
 
 What the subject becomes (`resect`):
 - the mandible's mass and inertia: the remaining bone at the mesh's uniform density, plus the graft;
-- muscles attached to removed bone are removed (zero force), teeth on it lose their occlusal contact;
+- muscles attached to removed bone are removed (zero force), teeth on it lose their occlusal contact, unless the
+  edit says `implants`: a graft's implant-borne prosthesis then restores them where they were (dental
+  rehabilitation on the fibula; `Resection.implant_teeth`), with their occlusal contacts and bite points. The
+  incisor point of a midline cut stays on the cut (not bitten on) either way;
 - a side whose condyle goes (`to` = condyle, reconstruction none or fibula) loses its TMJ guide and capsule and is
   held by three orthogonal scar-tissue springs (`SCAR_STIFFNESS_N_PER_MM` each, at rest at ICP) at the resected
   condyle's place, with or without a graft: the jaw hinges about the line from the remaining condyle to it, and
@@ -151,6 +154,9 @@ class Resection:
     graft_axis_mm: tuple[Vec3, ...]  # polyline of the graft's axis; empty without a graft
     graft_radius_mm: float
     scar_springs: tuple[ScarSpring, ...]
+    # teeth of the removed segment restored on the graft by implants (keys of lower_contacts_mm); left out of the
+    # subject's JSON when empty, so a plan without implants keeps the model hash it always had
+    implant_teeth: tuple[str, ...] = ()
 
     @classmethod
     def from_dict(cls, d: dict) -> Resection:
@@ -182,6 +188,7 @@ class Resection:
                 )
                 for s in d["scar_springs"]
             ),
+            implant_teeth=tuple(str(n) for n in d.get("implant_teeth", ())),
         )
 
 
@@ -460,8 +467,12 @@ def graft_mass_properties(resection: Resection) -> MassProperties | None:
 
 
 # -- the edit on the subject ------------------------------------------------------------------------------------
-def check_combination(side: str, from_position: str, to_position: str, reconstruction: str) -> None:
-    """Raise ResectionError (naming `side`, `from`, `to` or `reconstruction`) for an impossible combination."""
+def check_combination(
+    side: str, from_position: str, to_position: str, reconstruction: str, implants: bool = False
+) -> None:
+    """Raise ResectionError (naming `side`, `from`, `to`, `reconstruction` or `implants`) for an impossible
+    combination. Whether the defect holds teeth for implants to restore is checked by `resect` (it needs the
+    subject)."""
     if side not in SIDES:
         raise ResectionError("side", f"unknown side {side!r}; valid: {', '.join(SIDES)}")
     if from_position not in FROM_POSITIONS:
@@ -492,6 +503,12 @@ def check_combination(side: str, from_position: str, to_position: str, reconstru
             f"an unreconstructed resection from {from_position!r} to {to_position!r} leaves the ramus and condyle as "
             "a second, free bone segment; the model's mandible is one rigid body, so this is not simulated: "
             'reconstruct it ("fibula") or extend the resection to the condyle',
+        )
+    if implants and reconstruction == "none":
+        raise ResectionError(
+            "implants",
+            'implants are placed in a graft, and an unreconstructed defect has none: use "reconstruction": "fibula" '
+            'or "fibula_condyle", or leave implants out',
         )
 
 
@@ -547,11 +564,12 @@ def resect(
     to_position: str,
     reconstruction: str,
     jaw_mesh: trimesh.Trimesh | None = None,
+    implants: bool = False,
 ) -> tuple[Subject, CutMandible]:
     """The subject after the resection (see the module's docstring) and the cut mesh (for drawing)."""
     from dataclasses import replace
 
-    check_combination(side, from_position, to_position, reconstruction)
+    check_combination(side, from_position, to_position, reconstruction, implants)
     if subject.resection is not None:
         raise ResectionError("type", "the mandible is resected already; one resect_mandible per subject")
     mesh = jaw_mesh if jaw_mesh is not None else jaw_mesh_of(subject)
@@ -567,6 +585,15 @@ def resect(
     teeth = list(subject.lower_contacts_mm)
     lost = removed_mask(subject, side, planes, to_position, np.array([subject.lower_contacts_mm[t] for t in teeth]))
     teeth_lost = tuple(t for t, gone in zip(teeth, lost, strict=True) if gone)
+    implant_teeth: tuple[str, ...] = ()
+    if implants:
+        if not teeth_lost:
+            raise ResectionError(
+                "implants",
+                f"the defect from {from_position!r} to {to_position!r} holds no teeth of the {side} side: there is "
+                "nothing for implants to restore; leave implants out",
+            )
+        implant_teeth, teeth_lost = teeth_lost, ()
 
     condyle = np.array(getattr(subject, f"condyle_{side}_mm"))
     guide_kept = to_position != "condyle" or reconstruction == "fibula_condyle"
@@ -598,6 +625,7 @@ def resect(
         graft_axis_mm=tuple(tuple(round(float(c), 4) for c in p) for p in axis),  # type: ignore[misc]
         graft_radius_mm=FIBULA_RADIUS_MM if axis else 0.0,
         scar_springs=springs,
+        implant_teeth=implant_teeth,
     )
     bone = mass_properties(cut.remaining, subject.jaw.mass_kg * (1.0 - share))
     graft = graft_mass_properties(resection)
@@ -616,6 +644,8 @@ def describe_resection(resection: Resection) -> str:
         parts.append(f"detached: {names}")
     if resection.teeth_without_contact:
         parts.append(f"no occlusal contact: {', '.join(resection.teeth_without_contact)}")
+    if resection.implant_teeth:
+        parts.append(f"implant-borne on the graft: {', '.join(resection.implant_teeth)}")
     if resection.graft_axis_mm:
         length = sum(math.dist(a, b) for a, b in itertools.pairwise(resection.graft_axis_mm))
         parts.append(f"fibula graft {length:.0f} mm long, {len(resection.graft_axis_mm) - 1} segment(s)")

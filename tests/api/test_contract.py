@@ -117,6 +117,20 @@ def test_plans_show_their_edits_as_the_typed_models_render_them(client, users, p
     TypeAdapter(list[schemas.Edit]).validate_python(plan["edits"])
 
 
+def test_a_resection_with_implants_is_stored_as_given_and_without_a_graft_refused_naming_the_field(
+    client, users, plan_of
+):
+    cut = {"type": "resect_mandible", "side": "right", "from": "canine", "to": "condyle", "reconstruction": "fibula"}
+    plan = plan_of(users["alice"], edits=[{**cut, "implants": True}])
+    assert plan["edits"] == [{**cut, "implants": True}]
+    assert "implants" not in plan_of(users["alice"], edits=[cut])["edits"][0]  # false is left out, as stored
+    without_graft = {**cut, "reconstruction": "none", "implants": True}
+    body = {"subject_id": plan["subject_id"], "name": "x", "edits": [without_graft]}
+    r = client.post("/api/v1/plans", json=body, headers=users["alice"].headers)
+    bad = _error(r, 422, "invalid_input")
+    assert bad.field == "edits[0].implants" and "placed in a graft" in bad.detail
+
+
 def test_progress_names_the_training_median_and_the_protocol_evaluation_apart():
     shown = present.progress_out({"current_median_error_mm": 1.04, "recent_median_final_distance_mm": 1.04,
                                   "last_evaluation": 0.68, "best_evaluation": 0.61, "steps": 10})  # fmt: skip

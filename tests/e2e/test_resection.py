@@ -1,6 +1,6 @@
-"""The editor builds a bone-surgery plan from a defect-class picker, and what it saves is the resect_mandible edit;
-the plan and compare pages flag the readout of a jaw held by the scar model (its condyle resected, not replaced) as
-not validated."""
+"""The editor builds a bone-surgery plan from a defect-class picker, and what it saves is the resect_mandible edit
+(implants offered only with a graft); the plan and compare pages flag the readout of a jaw held by the scar model
+(its condyle resected, not replaced) as not validated."""
 
 from __future__ import annotations
 
@@ -55,6 +55,31 @@ def test_changing_from_or_to_by_hand_clears_a_class_that_no_longer_fits(page, li
     expect(row.get_by_label("Defect class")).to_have_value("Brown IIc")  # the blank: canine → condyle
     row.get_by_label("From").select_option("molar6")
     expect(row.get_by_label("Defect class")).to_have_value("")
+
+
+def test_implants_are_offered_only_with_a_graft_and_saved_as_the_edits_option(page, live_server):
+    with live_server.api() as api:
+        subject_id = api.get("/api/v1/subjects", params={"code": "reference"}).json()["items"][0]["id"]
+    page.goto(f"/#/plans/new?subject={subject_id}")
+    page.fill("#plan-name", "right hemimandibulectomy, fibula with implants")
+    page.select_option("#new-edit-type", "resect_mandible")
+    page.click("#add-edit")
+    row = page.locator(".edit-row").nth(0)
+    implants = row.get_by_label("Implant-borne teeth on the graft")
+    row.get_by_label("Reconstruction").select_option("fibula")
+    implants.check()
+    row.get_by_label("Reconstruction").select_option("none")
+    expect(implants).to_be_disabled()
+    expect(implants).not_to_be_checked()
+    row.get_by_label("Reconstruction").select_option("fibula")
+    implants.check()
+    page.click("#save-plan")
+    expect(page).to_have_url(re.compile(r"#/plans/\d+$"))
+    with live_server.api() as api:
+        saved = api.get(f"/api/v1/plans/{page.url.rsplit('/', 1)[1]}").json()
+    assert saved["edits"] == [{"type": "resect_mandible", "side": "right", "from": "canine", "to": "condyle",
+                               "reconstruction": "fibula", "implants": True}]  # fmt: skip
+    expect(page.locator(".edit-row").nth(0).get_by_label("Implant-borne teeth on the graft")).to_be_checked()
 
 
 def _store_readout(live_server, plan: dict) -> None:

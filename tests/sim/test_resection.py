@@ -54,6 +54,8 @@ def test_the_edit_parses_and_round_trips_with_from_and_to_keys():
         ({"to": "angle", "reconstruction": "fibula_condyle"}, "edits[0].reconstruction", "keeps the native"),
         ({"to": "angle"}, "edits[0].reconstruction", "second, free bone segment"),
         ({"side": 3}, "edits[0].side", "expected a name"),
+        ({"implants": True}, "edits[0].implants", "placed in a graft"),
+        ({"implants": "yes", "reconstruction": "fibula"}, "edits[0].implants", "expected true or false"),
     ],
 )
 def test_bad_combinations_name_the_field(change, field, words):
@@ -151,6 +153,31 @@ def test_muscles_and_teeth_on_removed_bone_are_detached():
     effects = " ".join(describe_effects(subject))
     assert "right superficial masseter (rsm)" in effects
     assert "scar springs" in effects
+
+
+def test_implants_put_the_defects_teeth_back_on_the_graft_with_their_contacts():
+    plain = resected(reconstruction="fibula")
+    edit = {**resect(reconstruction="fibula"), "implants": True}
+    (parsed,) = parse_plan([edit])
+    assert parsed.to_dict() == edit and describe_edit(parsed).endswith(", implant-borne teeth on the graft")
+    subject = apply_edits(reference_subject(), [edit])
+    assert subject.resection.teeth_without_contact == ()
+    assert subject.resection.implant_teeth == plain.resection.teeth_without_contact
+    assert "implant-borne on the graft: canine_right" in " ".join(describe_effects(subject))
+    assert Subject.from_json(subject.to_json()).resection == subject.resection
+    # a plan without implants keeps the JSON (and model hash) it had before the option existed
+    assert "implants" not in resect(reconstruction="fibula") and "implant_teeth" not in plain.to_json()
+    assert subject.to_json() != plain.to_json()
+    # the graft side now has a first molar to bite on
+    bite = resected_bite(reconstruction="fibula", implants=True)
+    assert "molar_right_n" not in bite.get("not_computed", {})
+    assert 0.0 < bite["molar_right_n"] < bite["molar_left_n"]
+
+
+def test_implants_need_teeth_in_the_defect():
+    with pytest.raises(EditError) as info:
+        apply_edits(reference_subject(), [{**resect(start="angle", reconstruction="fibula"), "implants": True}])
+    assert info.value.field == "edits[0].implants" and "holds no teeth" in info.value.detail
 
 
 def test_a_lateral_resection_keeps_the_canine_and_the_tmj():
@@ -370,9 +397,12 @@ def test_a_subject_with_a_stored_mesh_needs_it_passed_in():
 
 # -- downstream: bite force and the envelope's condyle tests on a resected jaw ------------------------------------
 @functools.cache
-def resected_bite(start="canine", reconstruction="none") -> dict:
+def resected_bite(start="canine", reconstruction="none", implants=False) -> dict:
     from app.sim.bite import compute_bite_force
 
+    if implants:
+        edit = {**resect(start=start, reconstruction=reconstruction), "implants": True}
+        return compute_bite_force(apply_edits(reference_subject(), [edit]))
     return compute_bite_force(resected(start=start, reconstruction=reconstruction))
 
 

@@ -108,14 +108,14 @@ def test_the_resected_side_without_reconstruction_bites_nothing():
 
 @pytest.mark.xfail(
     strict=True,
-    reason="the model's graft carries no teeth (its first molar stays on removed bone), so the grafted side has no "
-    "bite point; patients bite on the graft side through a prosthesis or implants (a tooth put back on the "
-    "reference's graft by hand bites 15.6 N, 0.075 of the intact side)",
+    reason="the model's implant-borne molar on the graft bites 15.6 N against 207.8 N on the intact side (0.075): "
+    "with every right closer gone, the left closers lift the graft side only about the scar",
 )
 def test_the_grafted_side_bites_about_a_third_of_the_intact_side():
     # 58.2 N on the affected side against 191.9 N on the unaffected side (Microsurgery 2017;37:101-104): 0.30; the
-    # band, 0.15-0.5, is half to 1.7 times that
-    out = resected_bite(reconstruction="fibula")
+    # band, 0.15-0.5, is half to 1.7 times that. Patients bite on the graft through a prosthesis or implants: the
+    # plan's `implants`
+    out = resected_bite(reconstruction="fibula", implants=True)
     grafted, intact = out["molar_right_n"], out["molar_left_n"]
     assert grafted is not None and 0.15 < grafted / intact < 0.5
 

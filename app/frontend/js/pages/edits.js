@@ -131,10 +131,20 @@ function editRow(edit, onRemove) {
     from.addEventListener("change", matchDefect);
     to.addEventListener("change", matchDefect);
     matchDefect();
+    // implant-borne teeth need a graft to stand in: offered only with one
+    const iid = nextId("implants");
+    const implants = h("input", { type: "checkbox", id: iid, "data-field": "implants", checked: edit.implants === true });
+    const implantsNeedAGraft = () => {
+      implants.disabled = reconstruction.value === "none";
+      if (implants.disabled) implants.checked = false;
+    };
+    reconstruction.addEventListener("change", implantsNeedAGraft);
+    implantsNeedAGraft();
     fields.append(labelled(cid, "Defect class", defect), labelled(sid, "Side", side), labelled(fid, "From", from),
-      labelled(tid, "To", to), labelled(rid, "Reconstruction", reconstruction));
+      labelled(tid, "To", to), labelled(rid, "Reconstruction", reconstruction),
+      labelled(iid, "Implant-borne teeth on the graft", implants));
     read = () => ({ type: "resect_mandible", side: side.value, from: from.value, to: to.value,
-      reconstruction: reconstruction.value });
+      reconstruction: reconstruction.value, ...(implants.checked ? { implants: true } : {}) });
   } else {
     // an edit type this page does not know: kept as it is
     fields.append(h("code", {}, JSON.stringify(edit)));
