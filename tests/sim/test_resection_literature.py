@@ -6,6 +6,7 @@ xfail naming the disagreement (docs/model.md, "Checks against the clinic", lists
 from __future__ import annotations
 
 import functools
+import itertools
 
 import numpy as np
 import pytest
@@ -118,6 +119,39 @@ def test_the_grafted_side_bites_about_a_third_of_the_intact_side():
     out = resected_bite(reconstruction="fibula", implants=True)
     grafted, intact = out["molar_right_n"], out["molar_left_n"]
     assert grafted is not None and 0.15 < grafted / intact < 0.5
+
+
+def reinset_on_graft(edit: dict, muscle: str) -> dict:
+    """A move_attachment of `muscle`'s jaw end to the graft's surface point nearest where it was, 1 mm out."""
+    from app.sim.edits import apply_edits
+
+    subject = reference_subject()
+    resection = apply_edits(subject, [edit]).resection
+    axis = np.array(resection.graft_axis_mm)
+    was = np.array(next(m for m in subject.muscles if m.name == muscle).insertion_mm)
+    nearest = []
+    for a, b in itertools.pairwise(axis):
+        q = a + float(np.clip((was - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)) * (b - a)
+        nearest.append((float(np.linalg.norm(was - q)), q))
+    distance, q = min(nearest, key=lambda dq: dq[0])
+    to = q + (was - q) / distance * (resection.graft_radius_mm + 1.0)
+    return {"type": "move_attachment", "muscle": muscle, "end": "insertion", "to_mm": [float(c) for c in to]}
+
+
+def test_the_clinics_grafted_side_share_lies_between_the_graft_without_and_with_its_deep_masseter():
+    # one fibula technique insets the deep masseter at the angle of the reconstructed mandible, to give that side
+    # back an elevator ("Mandibular condyle reconstruction with fibula free-tissue transfer: the role of the
+    # masseter muscle", PMID 28938332). The model brackets the clinic's 0.30 (Microsurgery 2017): without the inset
+    # the graft's implant molar bites 0.075 of the intact side, with the deep masseter re-inset at full strength
+    # 0.78; what patients regain lies between a graft with no elevator and one whose elevator works as before
+    from app.sim.bite import compute_bite_force
+    from app.sim.edits import apply_edits
+
+    cut = {"type": "resect_mandible", "side": "right", "from": "canine", "to": "condyle",
+           "reconstruction": "fibula", "implants": True}  # fmt: skip
+    without = resected_bite(reconstruction="fibula", implants=True)
+    inset = compute_bite_force(apply_edits(reference_subject(), [cut, reinset_on_graft(cut, "rdm")]))
+    assert without["molar_right_n"] / without["molar_left_n"] < 0.30 < inset["molar_right_n"] / inset["molar_left_n"]
 
 
 @pytest.mark.parametrize("reconstruction", ["none", "fibula"])
