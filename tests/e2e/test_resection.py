@@ -18,14 +18,28 @@ from app.store.db import forget_engine, get_engine, session_scope
 from app.store.results import store_envelope
 
 
-def test_the_editor_builds_a_hemimandibulectomy_from_its_defect_class(page, live_server):
+def _new_resection_row(page, live_server, name: str = ""):
+    """The new-plan editor on the reference with one resect_mandible row added: that row."""
     with live_server.api() as api:
         subject_id = api.get("/api/v1/subjects", params={"code": "reference"}).json()["items"][0]["id"]
     page.goto(f"/#/plans/new?subject={subject_id}")
-    page.fill("#plan-name", "right hemimandibulectomy, no reconstruction")
+    if name:
+        page.fill("#plan-name", name)
     page.select_option("#new-edit-type", "resect_mandible")
     page.click("#add-edit")
-    row = page.locator(".edit-row").nth(0)
+    return page.locator(".edit-row").nth(0)
+
+
+def _saved_edits(page, live_server) -> list[dict]:
+    """Save the plan; the edits the API stored."""
+    page.click("#save-plan")
+    expect(page).to_have_url(re.compile(r"#/plans/\d+$"))
+    with live_server.api() as api:
+        return api.get(f"/api/v1/plans/{page.url.rsplit('/', 1)[1]}").json()["edits"]
+
+
+def test_the_editor_builds_a_hemimandibulectomy_from_its_defect_class(page, live_server):
+    row = _new_resection_row(page, live_server, "right hemimandibulectomy, no reconstruction")
     row.get_by_label("Defect class").select_option("Brown I")  # premolar4 → angle
     expect(row.get_by_label("From")).to_have_value("premolar4")
     expect(row.get_by_label("To")).to_have_value("angle")
@@ -34,11 +48,7 @@ def test_the_editor_builds_a_hemimandibulectomy_from_its_defect_class(page, live
     expect(row.get_by_label("To")).to_have_value("condyle")
     row.get_by_label("Side").select_option("right")
     row.get_by_label("Reconstruction").select_option("none")
-    page.click("#save-plan")
-    expect(page).to_have_url(re.compile(r"#/plans/\d+$"))
-    with live_server.api() as api:
-        saved = api.get(f"/api/v1/plans/{page.url.rsplit('/', 1)[1]}").json()
-    assert saved["edits"] == [
+    assert _saved_edits(page, live_server) == [
         {"type": "resect_mandible", "side": "right", "from": "canine", "to": "condyle", "reconstruction": "none"}
     ]
     # reopened, the row shows the saved edit and names its class
@@ -46,25 +56,14 @@ def test_the_editor_builds_a_hemimandibulectomy_from_its_defect_class(page, live
 
 
 def test_changing_from_or_to_by_hand_clears_a_class_that_no_longer_fits(page, live_server):
-    with live_server.api() as api:
-        subject_id = api.get("/api/v1/subjects", params={"code": "reference"}).json()["items"][0]["id"]
-    page.goto(f"/#/plans/new?subject={subject_id}")
-    page.select_option("#new-edit-type", "resect_mandible")
-    page.click("#add-edit")
-    row = page.locator(".edit-row").nth(0)
+    row = _new_resection_row(page, live_server)
     expect(row.get_by_label("Defect class")).to_have_value("Brown IIc")  # the blank: canine → condyle
     row.get_by_label("From").select_option("molar6")
     expect(row.get_by_label("Defect class")).to_have_value("")
 
 
 def test_implants_are_offered_only_with_a_graft_and_saved_as_the_edits_option(page, live_server):
-    with live_server.api() as api:
-        subject_id = api.get("/api/v1/subjects", params={"code": "reference"}).json()["items"][0]["id"]
-    page.goto(f"/#/plans/new?subject={subject_id}")
-    page.fill("#plan-name", "right hemimandibulectomy, fibula with implants")
-    page.select_option("#new-edit-type", "resect_mandible")
-    page.click("#add-edit")
-    row = page.locator(".edit-row").nth(0)
+    row = _new_resection_row(page, live_server, "right hemimandibulectomy, fibula with implants")
     implants = row.get_by_label("Implant-borne teeth on the graft")
     row.get_by_label("Reconstruction").select_option("fibula")
     implants.check()
@@ -73,12 +72,8 @@ def test_implants_are_offered_only_with_a_graft_and_saved_as_the_edits_option(pa
     expect(implants).not_to_be_checked()
     row.get_by_label("Reconstruction").select_option("fibula")
     implants.check()
-    page.click("#save-plan")
-    expect(page).to_have_url(re.compile(r"#/plans/\d+$"))
-    with live_server.api() as api:
-        saved = api.get(f"/api/v1/plans/{page.url.rsplit('/', 1)[1]}").json()
-    assert saved["edits"] == [{"type": "resect_mandible", "side": "right", "from": "canine", "to": "condyle",
-                               "reconstruction": "fibula", "implants": True}]  # fmt: skip
+    cut = {"type": "resect_mandible", "side": "right", "from": "canine", "to": "condyle", "reconstruction": "fibula"}
+    assert _saved_edits(page, live_server) == [{**cut, "implants": True}]
     expect(page.locator(".edit-row").nth(0).get_by_label("Implant-borne teeth on the graft")).to_be_checked()
 
 
