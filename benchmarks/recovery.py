@@ -25,7 +25,9 @@ beside the default; the room runs keep the default). Prints a markdown table; --
 each). The runs are long (a room run is the baseline's ~45 minutes on an idle core), so --only runs one kind and
 --merge adds the runs of earlier --json files to the table (a later run of the same kind, edit and seed replaces
 an earlier one). `--edit` also takes the bone edits of EXTRA_EDITS (a right hemimandibulectomy without and with a
-fibula graft), measured beside the bar's three, not part of it.
+fibula graft), measured beside the bar's three, not part of it. `--from-scratch` trains each seed from no brain
+with the retrain's own budget and evaluation cadence instead (what a plan's training with `warm_start: false`
+does), printed as its own table: the adapted figures beside the warm starts' of the same edit.
 """
 
 from __future__ import annotations
@@ -155,6 +157,9 @@ def main(argv: list[str] | None = None) -> int:
     room.add_argument("--room-minutes", type=float, help="wall-clock minutes of the from-scratch run instead")
     room.add_argument("--no-room", action="store_true", help="skip the from-scratch runs (no room, no share)")
     ap.add_argument("--only", choices=("retrain", "room"), help="run only the retrains or only the room runs")
+    ap.add_argument(
+        "--from-scratch", action="store_true", help="the retrains start from no brain (their budget and cadence)"
+    )
     ap.add_argument("--merge", type=Path, nargs="*", default=[], help="earlier --json files to add to the table")
     ap.add_argument("--table-only", action="store_true", help="run nothing: the table of the --merge files")
     ap.add_argument("--parallel", type=int, default=1, help="runs at once, one core each")
@@ -190,8 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     edits = args.edit or list(EDITS)[: args.edits]
     jobs = []
     if args.only != "room":
+        kind, start = ("scratch", None) if args.from_scratch else ("retrain", "baseline")
         jobs += [
-            {"edit": e, "seed": s, "kind": "retrain", "init_from": "baseline", "config": config, **budget}
+            {"edit": e, "seed": s, "kind": kind, "init_from": start, "config": config, **budget}
             for e in edits
             for s in range(args.seeds)
         ]
@@ -241,6 +247,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"room run, {r['edit']}: {r['adapted_mm']:.2f} mm mean after {steps} env steps from scratch")
     print("\nRetrain from the baseline brain, per edit and seed:\n")
     print(table(retrains, rooms))
+    scratch = [r for r in runs if r["kind"] == "scratch"]
+    if scratch:
+        print("\nThe retrain's budget from scratch, per edit and seed:\n")
+        print("| edit | seed | adapted mean (mm) | adapted median (mm) | env steps | updates | wall (s) |")
+        print("|---|---|---|---|---|---|---|")
+        for r in scratch:
+            print(f"| {r['edit']} | {r['seed']} | {r['adapted_mm']:.2f} | {r['adapted_median_mm']:.2f} | "
+                  f"{r['env_steps']:,} | {r['updates']} | {r['wall_s']:.0f} |")  # fmt: skip
     if args.json:
         args.json.write_text(json.dumps({"budget": budget, "rooms_mm": rooms, "runs": runs}, indent=2))
     return 0
