@@ -292,6 +292,10 @@ class PlanOut(Out):
     revision: int
     archived_at: datetime | None
     frozen: bool | None = Field(None, description="has results: a change makes a new version (detail views only)")
+    retrain_warm_starts: bool = Field(
+        description="where a training job that leaves warm_start out starts: true from the subject's baseline "
+        "brain, false from scratch (a plan that resects bone); day 0 is the baseline brain either way"
+    )
     created_at: datetime
     updated_at: datetime
 

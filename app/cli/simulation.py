@@ -174,6 +174,7 @@ def cmd_train(args) -> int:
             steps=args.steps,
             minutes=args.minutes,
             init_from=args.init_from,
+            day0_from=args.day0_from,
             progress=_progress_bar(args.steps, args.minutes),
             checkpoint_path=Path(args.checkpoint) if args.checkpoint else None,
             evaluate_every_steps=args.evaluate_every,
@@ -270,8 +271,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--plan")
     t.add_argument(
         "--init-from",
-        help="policy/checkpoint to start from, or 'baseline' (the subject's baseline); without it day 0 is the "
-        "untrained brain",
+        help="policy/checkpoint to start from, or 'baseline' (the subject's baseline); without it training starts "
+        "from scratch",
+    )
+    t.add_argument(
+        "--day0-from",
+        help="with a training from scratch: the brain measured as day 0 on the edited jaw, a policy file or "
+        "'baseline' (the healthy brain the patient has when the jaw changes; the job queue's choice for a bone "
+        "plan); default: the starting brain (the untrained one without --init-from)",
     )
     budget = t.add_mutually_exclusive_group(required=True)
     budget.add_argument("--steps", type=int, help="env steps (all jaws together)")

@@ -1,5 +1,6 @@
-"""What a retrain regained, pure: the sentence a surgeon reads under a plan's recovery, and the recovery curve's
-mean over seeds. No database here: app/services/results.py reads the evaluations and calls these.
+"""Where a plan's retrain starts and what it regained, pure: the warm-start rule, the sentence a surgeon reads under
+a plan's recovery, and the recovery curve's mean over seeds. No database and no torch here: app/services/results.py
+reads the evaluations and calls these, the training job and the plan's API page ask `warm_starts`.
 
 The *cost* of an edit is day 0's mean reaching error minus the healthy baseline's (the unedited plan's adapted
 brain on the same subject); what retraining *regained* is day 0 minus adapted, as a share of that cost. An edit
@@ -11,6 +12,22 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from app.planner.plans import finite_values, summarize
+from app.sim.edits import Edit
+
+#: The edits after which a retrain learns from scratch by default rather than from the healthy brain: on a right
+#: hemimandibulectomy (canine through condyle, without and with a fibula graft) a warm start at the default budget
+#: regained 0–4 % of the room on three seeds, and neither three times the budget nor no anchor took it, while a brain
+#: from scratch at the same 100k steps ended below every warm start (4.20–4.65 mm against 5.03–5.06;
+#: benchmarks/RESULTS.md, "Bone surgery"). A muscle edit leaves the healthy brain close, and the anchored warm
+#: start regains most of it.
+FROM_SCRATCH_EDITS = frozenset({"resect_mandible"})
+
+
+def warm_starts(edits: Sequence[Edit]) -> bool:
+    """Whether a retrain of this plan starts from the healthy brain when the request leaves it open: yes unless an
+    edit is one of FROM_SCRATCH_EDITS."""
+    return not any(edit.TYPE in FROM_SCRATCH_EDITS for edit in edits)
+
 
 #: The figure the summary is about: the protocol's mean final distance (1 / accuracy), mm.
 RECOVERY_METRIC = "mean_error_mm"

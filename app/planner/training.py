@@ -3,12 +3,16 @@
 The CLI (`posselt train`) and the job queue call the same `train_plan`. A retrain on an edited jaw starts from
 the subject's baseline brain by default: a post-operative brain adapts, it is not reborn.
 
-Every retrain yields, per seed, *day 0* (the starting brain — the warm start's source, or the untrained brain
-without one — measured by the full protocol on the edited jaw before any update), *adapted* (the brain after
+Every retrain yields, per seed, *day 0* (the brain the patient has when the jaw changes — the warm start's
+source, the `day0_from` brain of a retrain from scratch, or the untrained brain without either — measured by the
+full protocol on the edited jaw before any update), *adapted* (the brain after
 training, chosen only among evaluations made after the actor's first update) and the recovery *curve* between
 them (one point per evaluation: env steps, updates, training seconds, the protocol's errors and five metrics).
 A step budget too small to update the actor is refused (`minimum_steps`); a time budget that ran out before the
 actor moved is labelled `no_update`.
+
+Where a plan's retrain starts when the request does not say is app.planner.recovery.warm_starts(edits): from the
+healthy brain, except for a plan that resects bone, which trains from scratch (its day 0 is still the healthy brain).
 """
 
 from __future__ import annotations
@@ -206,6 +210,7 @@ class TrainedPlan:
     curve: list[dict] = field(default_factory=list)  # day 0, then one point per evaluation (`curve_point`)
     updates: int = 0  # gradient updates of this run
     no_update: bool = False  # the actor never moved: "adapted" is the starting brain, not a retrained one
+    day0_is_start: bool = True  # day 0 is the starting brain (False: a from-scratch run measured `day0_from`)
     stopped_early: bool = False  # `progress` stopped the run: only its checkpoint was written, to resume from
 
 
@@ -264,6 +269,7 @@ def train_plan(
     steps: int | None = None,
     minutes: float | None = None,
     init_from: str | Path | None = None,
+    day0_from: str | Path | None = None,
     progress: Callable[[TrainProgress], bool | None] | None = None,
     checkpoint_path: Path | None = None,
     evaluate_every_steps: int | None = None,
@@ -276,7 +282,9 @@ def train_plan(
     actor's first update at `out` and write its card (config, training, model hash, day 0, adapted, curve)
     beside it as `out` with `.json`. evaluate_every_steps: env steps between protocol evaluations (default:
     CURVE_EVALUATIONS over a step budget, at least CURVE_MIN_SPACING_STEPS apart; CURVE_EVALUATIONS_TIMED over a time
-    budget). evaluations_after: protocol runs the caller makes
+    budget). day0_from: the brain (a policy file, or "baseline") measured as day 0 when training does not start
+    from it — a retrain from scratch, whose day 0 is still the brain the patient has when the jaw changes; default:
+    the starting brain (init_from, or the untrained one). evaluations_after: protocol runs the caller makes
     once this returns (counted in the progress ETA). progress is called every `progress_every_s`; when it
     returns True the run stops after writing its checkpoint, and nothing else is written or evaluated
     (`stopped_early`): called again with the same arguments it resumes, and a step budget's run then ends with
@@ -298,6 +306,13 @@ def train_plan(
     if init_from == "baseline":
         init_from = baseline_policy_path(base_subject)
     init_from = Path(init_from) if init_from else None
+    if day0_from == "baseline":
+        day0_from = baseline_policy_path(base_subject)
+    day0_from = Path(day0_from) if day0_from else None
+    if day0_from == init_from:
+        day0_from = None  # the starting brain is day 0 anyway
+    if day0_from is not None and not day0_from.is_file():
+        raise TrainingError(f"day0_from: no policy file at {day0_from}")
     check_budget(config, steps, init_from)
     every_s = None
     if evaluate_every_steps is None:
@@ -308,6 +323,11 @@ def train_plan(
     out = Path(out)
     day0_id = init_from.name if init_from is not None else f"untrained (seed {seed})"
     t0 = time.perf_counter()
+    separate_day0 = None
+    if day0_from is not None:  # the protocol is deterministic: measured again on a resume, it reads the same
+        separate_day0 = run_protocol(
+            Policy.load(day0_from), subject=base_subject, edits=edits, policy_id=day0_from.name, seed=seed
+        ).metrics
     result = train(
         config,
         jaw_task(config, subject, base_subject, reward=reward),
@@ -318,7 +338,11 @@ def train_plan(
         progress=progress,
         progress_every_s=progress_every_s,
         evaluate=protocol_error(subject, base_subject, edits, select, policy_id=out.name, seed=seed),
-        evaluate_start=protocol_error(subject, base_subject, edits, select, policy_id=day0_id, seed=seed),
+        evaluate_start=(  # the untrained brain of a run with its own day 0 is nobody's day 0: not measured
+            protocol_error(subject, base_subject, edits, select, policy_id=day0_id, seed=seed)
+            if separate_day0 is None
+            else None
+        ),
         evaluate_every_steps=evaluate_every_steps,
         evaluate_every_s=every_s,
         checkpoint_path=checkpoint_path,
@@ -336,6 +360,7 @@ def train_plan(
             "edits": plan_to_dict(edits)["edits"],
             "recipe": recipe,
             "init_from": str(init_from) if init_from else None,
+            "day0_from": str(day0_from or init_from) if (day0_from or init_from) else None,
         }
     )
     policy.save(out)
@@ -345,7 +370,11 @@ def train_plan(
     else:
         adapted = run_protocol(policy, subject=base_subject, edits=edits, policy_id=out.name, seed=seed).metrics
     initial = result.initial_evaluation
-    day0 = initial.details if initial is not None else None
+    if separate_day0 is not None:
+        day0 = separate_day0
+        initial = Evaluation(0, 0, 0.0, float(day0[SELECTION_METRICS[select]]), 0, day0)
+    else:
+        day0 = initial.details if initial is not None else None
     curve = [curve_point(e) for e in ([initial] if initial is not None else []) + list(result.evaluations)]
     no_update = result.actor_updates == 0
     card = {
@@ -359,6 +388,7 @@ def train_plan(
         "reward_weights": reward._asdict(),
         "seed": seed,
         "init_from": str(init_from) if init_from else None,
+        "day0_from": str(day0_from or init_from) if (day0_from or init_from) else None,
         "selected_by": SELECTION_METRICS[select],
         "training": {
             "steps": result.steps,
@@ -393,6 +423,7 @@ def train_plan(
         curve=curve,
         updates=result.updates,
         no_update=no_update,
+        day0_is_start=separate_day0 is None,
     )
 
 

@@ -39,7 +39,7 @@ class SweepCreate(BaseModel):
     total_steps: TotalSteps | None = None
     minutes: Minutes | None = None
     w_u: RewardWeight | None = None
-    warm_start: bool = True
+    warm_start: bool | None = None  # None: the plan decides (app.planner.recovery.warm_starts)
 
 
 def sweep_snapshot(sweep: Sweep) -> dict:
@@ -57,7 +57,7 @@ def create_sweep(
     total_steps: int | None = None,
     minutes: float | None = None,
     w_u: float | None = None,
-    warm_start: bool = True,
+    warm_start: bool | None = None,
 ) -> tuple[Sweep, list[Job]]:
     require_write(actor)
     plan = get_plan(session, actor, plan_id)

@@ -10,12 +10,15 @@ A training result is one dict per seed (what `app.planner.training.train_plan` r
      "trajectories": {...},                   # ProtocolTrajectories.to_dict() (or "trajectories_path": JSON file)
      "day0": {...},                           # optional: the starting brain's metrics on the edited jaw
      "curve": [{...}, ...],                   # optional: the recovery curve (app.planner.training.curve_point)
-     "no_update": False}                      # optional: True when the actor never moved
+     "no_update": False,                      # optional: True when the actor never moved
+     "day0_is_start": True}                   # optional: False when day 0 is another brain than the start
 
 A retrain stores two evaluations per seed, told apart by `stage`: 'day0' (the starting brain, before any update;
 no policy of its own and no trajectories) and 'adapted' (the trained brain, with its policy and trajectories).
 A seed whose actor never moved (`no_update`) stores its metrics as 'day0' only, and its policy says
-`no_update`: it can never be read as a retrained result. The curve is kept with the policy (`PolicyRow.curve`).
+`no_update`: it can never be read as a retrained result. When its day 0 was another brain than its start (a
+from-scratch retrain measures the healthy brain as day 0), that day 0 is stored and the unmoved untrained brain's
+figures are not. The curve is kept with the policy (`PolicyRow.curve`).
 
 `store_training_results` writes each seed's Policy and Evaluations once per job: (job_id, seed) is unique for
 policies and (job_id, seed, stage) for evaluations, so a job that is retried after a crash can never store a
@@ -166,12 +169,16 @@ def store_training_results(session: Session, actor: Actor, job: Job, results: li
             trajectories = json.loads(Path(result["trajectories_path"]).read_text())
         common = {"job": job, "team_id": job.team_id, "plan_id": job.plan_id, "seed": seed}
         day0 = result.get("day0")
-        if day0 is not None and not no_update:  # the starting brain is not the stored policy: no policy id
+        day0_is_start = bool(result.get("day0_is_start", True))
+        if day0 is not None and (not no_update or not day0_is_start):  # not the stored policy: no policy id
             store_evaluation(
                 session, actor, **common, policy_id=None, metrics=day0, trajectories=None, stage="day0",
                 model_hash=str(day0.get("model_hash", model_hash)),
                 code_version=str(day0.get("code_version", code_version)),
             )  # fmt: skip
+        if no_update and not day0_is_start:  # an untrained brain that never moved: nobody's result
+            stored.append(_stored_ids(session, job, policy))
+            continue
         store_evaluation(
             session, actor, **common, policy_id=policy.id, metrics=metrics, trajectories=trajectories,
             stage="day0" if no_update else "adapted",  # an unmoved actor is day 0, whatever the budget

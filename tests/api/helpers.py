@@ -38,6 +38,7 @@ def finish_next_training_job(
     day0: dict | None = None,
     curve: list[dict] | None = None,
     no_update: bool = False,
+    day0_is_start: bool = True,
 ) -> int:
     """Claim the next queued job and store `metrics` as its (single seed's) adapted result, with `day0` and the
     recovery `curve` when given; returns the job id."""
@@ -49,7 +50,7 @@ def finish_next_training_job(
         "model_hash": held.spec["model_hash"], "code_version": "test",
         "metrics": {"protocol_version": "1", **metrics}, "trajectories": trajectories(),
         "day0": {"protocol_version": "1", **day0} if day0 is not None else None, "curve": curve,
-        "no_update": no_update,
+        "no_update": no_update, "day0_is_start": day0_is_start,
     }]  # fmt: skip
     actor = Actor.system("worker:test-worker")
     queue.finish(engine, held, lambda session, row: results.store_training_results(session, actor, row, outcome))

@@ -248,3 +248,19 @@ def test_a_seed_whose_brain_never_moved_is_stored_as_day_0_only_and_never_compar
     assert rec["summary"]["verdict"] == "no adapted result"
     table = client.get(f"/api/v1/comparisons?plans={plan['id']}", headers=h).json()
     assert table["plans"][0]["seeds"] == []  # nothing retrained to compare
+
+
+def test_a_from_scratch_seed_that_never_moved_keeps_the_healthy_day_0_and_not_the_untrained_brains_figures(
+    client, users, plan_of, engine
+):
+    h = users["alice"].headers
+    plan = plan_of(users["alice"], "resection", edits=[{"type": "remove_muscle", "muscles": ["rsm"]}])
+    queue(client, users["alice"], plan, seeds=(0,))
+    finish_next_training_job(
+        engine, {"mean_error_mm": 12.0}, day0={"mean_error_mm": 2.1}, no_update=True, day0_is_start=False
+    )
+    res = client.get(f"/api/v1/plans/{plan['id']}/results", headers=h).json()
+    assert [(e["stage"], e["metrics"]["mean_error_mm"]) for e in res["evaluations"]] == [("day0", 2.1)]
+    assert res["policies"][0]["no_update"] is True
+    rec = client.get(f"/api/v1/plans/{plan['id']}/recovery", headers=h).json()
+    assert rec["seeds"][0]["day0"]["mean_error_mm"] == 2.1 and rec["seeds"][0]["adapted"] is None

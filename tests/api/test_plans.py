@@ -223,6 +223,18 @@ def test_training_is_queued_one_job_per_seed_with_the_plans_model_frozen_into_it
     default = client.post(f"/api/v1/plans/{plan['id']}/jobs", json={"total_steps": 6000}, headers=h)
     assert [j["spec"]["seeds"] for j in default.json()["jobs"]] == [[0], [1], [2]]  # three seeds unless told
     assert json.loads(client.get(f"/api/v1/plans/{plan['id']}", headers=h).text)["frozen"] is True
+    assert "warm_start" not in default.json()["jobs"][0]["spec"]  # left out: the plan decides, when it runs
+    bad = client.post(f"/api/v1/plans/{plan['id']}/jobs", json={"total_steps": 6000, "warm_start": "yes"}, headers=h)
+    assert bad.status_code == 422 and bad.json()["field"] == "warm_start"
+
+
+def test_a_plan_says_where_a_retrain_starts_when_the_request_leaves_it_open(client, users, plan_of):
+    muscle = plan_of(users["alice"])
+    bone = plan_of(users["alice"], "hemi", edits=[{"type": "resect_mandible", "side": "right", "from": "canine",
+                                                   "to": "condyle", "reconstruction": "fibula"}])  # fmt: skip
+    assert (muscle["retrain_warm_starts"], bone["retrain_warm_starts"]) == (True, False)
+    listed = client.get("/api/v1/plans", headers=users["alice"].headers).json()["items"]
+    assert {p["id"]: p["retrain_warm_starts"] for p in listed} == {muscle["id"]: True, bone["id"]: False}
 
 
 def test_every_bad_edit_is_reported_at_once_in_words_numbered_as_the_list_shows_them(client, users, reference_id):

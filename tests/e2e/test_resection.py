@@ -53,6 +53,11 @@ def test_the_editor_builds_a_hemimandibulectomy_from_its_defect_class(page, live
     ]
     # reopened, the row shows the saved edit and names its class
     expect(page.locator(".edit-row").nth(0).get_by_label("Defect class")).to_have_value("Brown IIc")
+    # a bone plan's retrain starts from scratch unless chosen otherwise (the API's retrain_warm_starts)
+    expect(page.locator("#train-start")).to_have_value("")
+    expect(page.locator("#train-start option").first).to_have_text(
+        "as the plan suggests: from scratch (the plan resects bone)"
+    )
 
 
 def test_changing_from_or_to_by_hand_clears_a_class_that_no_longer_fits(page, live_server):

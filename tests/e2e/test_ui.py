@@ -186,7 +186,8 @@ def test_surgeon_plans_an_edit_retrains_and_compares_with_the_baseline(page, liv
     expect(page.locator("#plan-envelope")).to_contain_text("not computed yet")
     expect(page.locator("#plan-envelope .compute-envelope")).to_be_visible()
 
-    # a tiny retrain per seed; each bar follows its job over SSE until it is full
+    # a tiny retrain per seed; each bar follows its job over SSE until it is full; a muscle plan warm-starts
+    expect(page.locator("#train-start option").first).to_have_text("as the plan suggests: the subject's baseline brain")
     page.fill("#train-seeds", ", ".join(map(str, SEEDS)))
     page.select_option("#train-budget-kind", "total_steps")
     page.fill("#train-budget", str(TINY_STEPS))

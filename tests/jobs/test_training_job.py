@@ -1,8 +1,8 @@
 """A real training job: the queue runs app.planner.training.train_plan (SAC on the edited jaw, the least budget
 that updates the brain, the same function as `posselt train`) and stores the brain, its metrics and its
 trajectories; and the stored result reproduces: re-running the protocol with the stored brain, subject, edits
-and seed gives the stored metrics. Each seed stores day 0 (the starting brain) and adapted, with the recovery
-curve between them."""
+and seed gives the stored metrics. Each seed stores day 0 (the healthy brain on the edited jaw) and adapted, with
+the recovery curve between them; a bone plan trains from scratch unless the request says otherwise."""
 
 from __future__ import annotations
 
@@ -16,10 +16,13 @@ import torch
 
 from app import config
 from app.jobs.worker import Worker
-from app.planner.training import minimum_training_steps
+from app.planner.protocol import run_protocol
+from app.planner.training import BASELINE_POLICY, minimum_training_steps
 from app.rl.policy import Policy
 from app.services import jobs as submit
 from app.services import plans
+from app.sim.edits import parse_plan
+from app.sim.reference import reference_subject
 from app.store import results, subjects
 from app.store.db import read_session, session_scope
 from app.store.models import EvaluationRow, JobLog, PolicyRow
@@ -30,11 +33,12 @@ from tests.store.fixtures import add_user
 @pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
 def test_a_training_job_stores_a_brain_for_the_plan_whose_re_evaluation_gives_the_stored_metrics(engine):
     _, surgeon, _ = add_user(engine, "alice")
+    resection = {"type": "resect_mandible", "side": "right", "from": "canine", "to": "condyle",
+                 "reconstruction": "none"}  # fmt: skip
     with session_scope(engine) as s:
         ref = subjects.ensure_reference_subject(s)
-        plan = plans.create_plan(s, surgeon, subject_id=ref.id, name="weaker temporalis",
-                                 edits=[{"type": "scale_strength", "muscle": "rmt", "factor": 0.5}])  # fmt: skip
-        budget = {"total_steps": minimum_training_steps(), "warm_start": False}  # the least that updates the brain
+        plan = plans.create_plan(s, surgeon, subject_id=ref.id, name="right hemimandibulectomy", edits=[resection])
+        budget = {"total_steps": minimum_training_steps()}  # the least that updates the brain; no warm_start given
         (queued,) = submit.queue_training(s, surgeon, plan.id, {"seeds": [3], **budget})
         plan_id, model_hash, job_id = plan.id, plan.model_hash, queued.id
     Worker(engine, heartbeat_s=0.5, poll_s=0.01).run(exit_when_idle=True)
@@ -50,10 +54,19 @@ def test_a_training_job_stores_a_brain_for_the_plan_whose_re_evaluation_gives_th
         assert evaluation.metrics["model_hash"] == model_hash and evaluation.metrics["seed"] == 3
         brain = Policy.load(results.policy_path(policy))
         trajectories = results.load_trajectories(evaluation)
-        # day 0: the untrained brain (no warm start) on the same edited jaw, before any update; not the stored brain
+        # a bone plan left to decide trains from scratch (app.planner.recovery.warm_starts), and says so
+        started = policy.training_config
+        assert started["warm_start"] is False and started["init_from"] is None
+        assert started["day0_from"].endswith("baseline-reference.pt")
+        logs = [row.message for row in s.query(JobLog).filter_by(job_id=job_id)]
+        assert any("training from scratch (the plan resects bone" in m for m in logs), logs
+        # day 0: the healthy brain on the same edited jaw, before any update, exactly as the protocol measures it;
+        # not the stored brain, and not the untrained brain training started from
         assert (day0.seed, day0.plan_id, day0.model_hash, day0.policy_id) == (3, plan_id, model_hash, None)
-        assert day0.metrics["policy_id"] != evaluation.metrics["policy_id"]
-        assert day0.metrics["mean_error_mm"] != evaluation.metrics["mean_error_mm"]
+        assert day0.metrics["policy_id"] == "baseline-reference.pt" != evaluation.metrics["policy_id"]
+        healthy = run_protocol(Policy.load(BASELINE_POLICY), subject=reference_subject(), edits=parse_plan(
+            {"edits": [resection]}), seed=3).metrics  # fmt: skip
+        assert day0.metrics["mean_error_mm"] == healthy["mean_error_mm"] != evaluation.metrics["mean_error_mm"]
         # the curve: day 0 at no update, then every evaluation, the last ones after updates; the job made updates
         curve = policy.curve
         assert not policy.no_update and curve[0]["updates"] == 0 and curve[-1]["updates"] > 0

@@ -8,7 +8,14 @@ import json
 import numpy as np
 import pytest
 
-from app.planner.training import TrainingError, minimum_training_steps, recipe_config, train_plan
+from app.planner.recovery import warm_starts
+from app.planner.training import (
+    BASELINE_POLICY,
+    TrainingError,
+    minimum_training_steps,
+    recipe_config,
+    train_plan,
+)
 from app.rl.policy import Policy
 from app.sim.edits import parse_plan
 from app.sim.reference import reference_subject
@@ -49,6 +56,28 @@ def test_a_retrain_reports_day0_adapted_and_the_curve_and_two_seeds_give_two_bra
     probe = np.random.default_rng(0).normal(0, 5, (8, 33)).astype(np.float32)
     brains = [Policy.load(run.policy_path).act(probe) for run in runs]
     assert not np.array_equal(*brains)
+
+
+def test_a_from_scratch_run_given_a_day0_brain_measures_that_brain_as_day_0_and_learns_from_scratch(tmp_path):
+    base = reference_subject()
+    run = train_plan(base, RESECTION, out=tmp_path / "s.pt", config_overrides=SMALL, seed=0, steps=200,
+                     evaluate_every_steps=100, day0_from="baseline")  # fmt: skip
+    assert run.day0["policy_id"] == BASELINE_POLICY.name and not run.day0_is_start
+    assert run.curve[0] == {"env_steps": 0, "updates": 0, "seconds": 0.0, **{
+        k: run.day0[k] for k in run.curve[0] if k not in ("env_steps", "updates", "seconds")}}  # fmt: skip
+    card = json.loads(run.card_path.read_text())
+    assert card["init_from"] is None and card["day0_from"] == str(BASELINE_POLICY)
+    assert Policy.load(run.policy_path).hidden == (16, 16)  # a brain of its own, not the baseline's 256×256
+    with pytest.raises(TrainingError, match=r"day0_from: no policy file at .*nowhere\.pt"):
+        train_plan(base, RESECTION, out=tmp_path / "x.pt", config_overrides=SMALL, steps=200,
+                   day0_from=tmp_path / "nowhere.pt")  # fmt: skip
+    assert not (tmp_path / "x.pt").exists()
+
+
+def test_a_plan_that_resects_bone_trains_from_scratch_by_default_and_a_muscle_plan_warm_starts():
+    bone = parse_plan({"edits": [{"type": "resect_mandible", "side": "left", "from": "molar6", "to": "angle",
+                                  "reconstruction": "fibula"}]})  # fmt: skip
+    assert warm_starts(()) and warm_starts(RESECTION) and not warm_starts(RESECTION + bone)
 
 
 def test_a_step_budget_that_would_not_update_the_brain_is_refused_with_its_minimum(tmp_path):

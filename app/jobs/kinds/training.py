@@ -1,8 +1,10 @@
 """The `train` kind: a brain for a plan's edited jaw, one job per seed (app.services.jobs queues them).
 
-Each seed's result carries day 0 (the starting brain on the edited jaw), adapted (the trained brain's metrics
-and trajectories) and the recovery curve between them; `store` keeps both as evaluations ('day0', 'adapted')
-and the curve with the policy (app.store.results). A seed whose actor never moved is stored as day 0 only.
+Each seed's result carries day 0 (the subject's healthy brain on the edited jaw — the warm start's source, or
+measured beside a training from scratch; the untrained brain only where the subject has no brain at all), adapted
+(the trained brain's metrics and trajectories) and the recovery curve between them; `store` keeps both as
+evaluations ('day0', 'adapted') and the curve with the policy (app.store.results). A seed whose actor never moved
+is stored as day 0 only.
 
 The limits of a training request are defined here once (TrainingRequest); the API's request bodies and the
 queue's spec check both use them. `store` is what the worker writes for a finished job.
@@ -21,6 +23,7 @@ from sqlalchemy.orm import Session
 from app import config
 from app.jobs.kinds.framework import JobContext, JobError, JobKind, distinct, register, validated, with_subject
 from app.planner.protocol import run_protocol
+from app.planner.recovery import warm_starts
 from app.sim.anatomy import Subject
 from app.sim.edits import EditError, parse_plan
 from app.sim.subjects import shipped_brain
@@ -49,14 +52,20 @@ PLAN_SPEC_KEYS = ("plan_id", "subject_id", "edits", "model_hash", "base_model_ha
 
 class TrainingRequest(BaseModel):
     """Seeds (one job each; three by default, the fewest from which a comparison can tell an effect from seed
-    noise), a step and/or time budget, reward weights and warm start."""
+    noise), a step and/or time budget, reward weights and where training starts (warm_start: true from the
+    subject's baseline brain, false from scratch, left out the plan decides: app.planner.recovery.warm_starts)."""
 
     model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
     seeds: Seeds = Field(default_factory=lambda: [0, 1, 2])
     total_steps: TotalSteps | None = None
     minutes: Minutes | None = None
     reward_weights: dict[Literal["w_u", "w_r", "w_s"], RewardWeight] | None = None
-    warm_start: bool = Field(True, description="start from the subject's baseline brain")
+    warm_start: bool | None = Field(
+        None,
+        description="true: start from the subject's baseline brain; false: from scratch; left out: from the "
+        "baseline brain, except a plan that resects bone, which trains from scratch (a warm start regained almost "
+        "none of such a plan's room). Either way day 0 is the baseline brain on the edited jaw",
+    )
 
 
 def validate_training(spec: dict) -> dict:
@@ -87,15 +96,25 @@ def run(ctx: JobContext) -> list[dict]:
     overrides = with_reward_weights(None, weights.get("w_r"), weights.get("w_s"))
     if "w_u" in weights:
         overrides["w_u"] = weights["w_u"]
-    init_from = None
-    if spec.get("warm_start", True):
-        if spec.get("init_policy_path"):
-            init_from = Path(spec["init_policy_path"])
-            ctx.log(f"warm start from {spec.get('init_from_label', init_from.name)}")
-        elif base.name == "reference" and BASELINE_POLICY.exists():
-            init_from = "baseline"  # a shipped subject's own brain comes as init_policy_path (prepare)
-        else:
-            ctx.log(f"no baseline brain for subject {base.name!r} yet: training from scratch")
+    # the healthy brain: day 0 always, the start of a warm start
+    source, label = None, None
+    if spec.get("init_policy_path"):
+        source, label = Path(spec["init_policy_path"]), spec.get("init_from_label", Path(spec["init_policy_path"]).name)
+    elif base.name == "reference" and BASELINE_POLICY.exists():
+        source, label = "baseline", "the reference subject's shipped baseline brain"  # others come from prepare
+    warm = spec.get("warm_start")
+    chosen = warm is None
+    if chosen:
+        warm = warm_starts(edits)
+    if source is None:
+        ctx.log(f"no baseline brain for subject {base.name!r} yet: training from scratch; day 0 is the untrained brain")
+    elif warm:
+        ctx.log(f"warm start from {label}")
+    else:
+        why = " (the plan resects bone: app.planner.recovery.warm_starts)" if chosen else ""
+        ctx.log(f"training from scratch{why}; day 0 is {label} on the edited jaw")
+    init_from = source if warm else None
+    day0_from = None if warm else source
 
     def progress(p) -> bool:
         ctx.progress(p)
@@ -110,7 +129,7 @@ def run(ctx: JobContext) -> list[dict]:
         try:
             trained = train_plan(
                 base, edits, out=policy_path, config_overrides=overrides, seed=seed, steps=spec.get("total_steps"),
-                minutes=spec.get("minutes"), init_from=init_from, progress=progress,
+                minutes=spec.get("minutes"), init_from=init_from, day0_from=day0_from, progress=progress,
                 checkpoint_path=checkpoint, checkpoint_every_steps=config.checkpoint_every_steps(),
                 evaluations_after=1,  # the protocol run for the trajectories, below
                 progress_every_s=PROGRESS_EVERY_S,
@@ -126,11 +145,13 @@ def run(ctx: JobContext) -> list[dict]:
             "seed": seed, "policy_path": str(trained.policy_path),
             "training_config": {"recipe": card.get("recipe"), "config": card.get("config"),
                                 "training": card.get("training"), "init_from": card.get("init_from"),
+                                "day0_from": card.get("day0_from"), "warm_start": bool(warm),
                                 "reward_weights": weights, "total_steps": spec.get("total_steps"),
                                 "minutes": spec.get("minutes")},
             "model_hash": final.metrics["model_hash"], "code_version": final.metrics["code_version"],
             "metrics": final.metrics, "trajectories": final.trajectories.to_dict(),
             "day0": trained.day0, "curve": trained.curve, "no_update": trained.no_update,
+            "day0_is_start": trained.day0_is_start,
         })  # fmt: skip
         if trained.no_update:
             ctx.log(f"seed {seed}: the budget ran out before the brain's first update; its result is day 0 only")
@@ -138,15 +159,15 @@ def run(ctx: JobContext) -> list[dict]:
 
 
 def prepare(session: Session, spec: dict) -> dict:
-    """with_subject, and for another subject than the reference the brain to warm-start from: its own baseline
-    brain (the newest of an unedited plan of it), else a shipped subject's shipped brain, else the shipped
-    reference brain (transfer: same muscles, same inputs)."""
+    """with_subject, and for another subject than the reference its healthy brain (day 0, and the start of a warm
+    start): its own baseline brain (the newest of an unedited plan of it), else a shipped subject's shipped brain,
+    else the shipped reference brain (transfer: same muscles, same inputs)."""
     # app.planner.training loads torch (see run); the shipped brain's path is its constant
     from app.planner.training import BASELINE_POLICY
 
     spec = with_subject(session, spec)
     row = session.get(SubjectRow, spec.get("subject_id"))
-    if not spec.get("warm_start", True) or row is None or row.source == "reference":
+    if row is None or row.source == "reference":
         return spec
     unedited = [p.id for p in session.scalars(select(Plan).where(Plan.subject_id == row.id)) if not p.edits]
     policy = session.scalar(

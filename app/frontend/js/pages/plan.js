@@ -146,13 +146,19 @@ export async function planPage(view, { args: [id], params }) {
   const seeds = h("input", { id: "train-seeds", value: "0, 1, 2", inputmode: "numeric", "aria-describedby": "train-seeds-help" });
   const budgetKind = h("select", { id: "train-budget-kind" }, h("option", { value: "total_steps" }, "environment steps"), h("option", { value: "minutes" }, "minutes"));
   const budget = h("input", { id: "train-budget", type: "number", value: 20000, min: 1, step: "any" });
-  const warm = h("input", { id: "train-warm", type: "checkbox", checked: true });
+  // where training starts: the plan's default (the server's rule: a bone plan from scratch) unless chosen
+  const planDefault = plan.retrain_warm_starts ? "the subject's baseline brain" : "from scratch (the plan resects bone)";
+  const start = h("select", { id: "train-start", "aria-describedby": "train-start-help" },
+    h("option", { value: "" }, `as the plan suggests: ${planDefault}`),
+    h("option", { value: "baseline" }, "the subject's baseline brain"),
+    h("option", { value: "scratch" }, "from scratch"));
   const queue = h("button", { type: "submit", id: "queue-training" }, "Queue training");
   const trainForm = h("form", { id: "train-form", novalidate: true, class: "train-form" },
     h("span", { class: "field" }, h("label", { for: "train-seeds" }, "Seeds"), seeds,
       h("span", { id: "train-seeds-help", class: "muted small" }, "comma-separated, one job each")),
     h("span", { class: "field" }, h("label", { for: "train-budget" }, "Budget"), budget, h("label", { for: "train-budget-kind", class: "sr-only" }, "budget unit"), budgetKind),
-    h("span", { class: "field" }, warm, h("label", { for: "train-warm" }, "start from the subject's baseline brain")),
+    h("span", { class: "field" }, h("label", { for: "train-start" }, "Start from"), start,
+      h("span", { id: "train-start-help", class: "muted small" }, "day 0 is the baseline brain on this jaw either way")),
     queue);
   trainForm.addEventListener("submit", (e) => {
     e.preventDefault();
@@ -166,7 +172,8 @@ export async function planPage(view, { args: [id], params }) {
       }
       seeds.removeAttribute("aria-invalid");
       const amount = Number(budget.value);
-      const body = { seeds: parsed, warm_start: warm.checked, [budgetKind.value]: budgetKind.value === "total_steps" ? Math.round(amount) : amount };
+      const body = { seeds: parsed, [budgetKind.value]: budgetKind.value === "total_steps" ? Math.round(amount) : amount };
+      if (start.value) body.warm_start = start.value === "baseline";
       const reply = await api.post(`/plans/${id}/jobs`, body);
       trainBox.append(message(`Queued ${reply.jobs.length} job${reply.jobs.length === 1 ? "" : "s"}.`, "ok"));
       for (const job of reply.jobs) watchJob(job, jobsBox, { onEnd: () => loadResults() });
