@@ -342,15 +342,12 @@ def _fill_from_reference(points: dict, missing: list[str], bones: dict[str, Bone
         if len(given) >= 3:
             ours, theirs = np.array([points[n] for n in given]), np.array([ref_points[n] for n in given])
             start = transfer.fit_similarity(ours, theirs)
-        to_ref, residual, iterations = transfer.align(bones[body].viewer_mesh, ref_meshes[body], start)
-        transforms[body] = to_ref.inverse()
-        converged = (
-            f"{iterations} iterations"
-            if iterations < transfer.MAX_ITERATIONS
-            else f"not converged in {iterations} iterations"
-        )
+        found = transfer.align(bones[body].viewer_mesh, ref_meshes[body], start)
+        transforms[body] = found.transform.inverse()
+        converged = f"{found.iterations} iterations" if found.converged else (
+            f"not converged in {found.iterations} iterations")  # fmt: skip
         report(f"  aligned the reference {BODY_LABEL[body]} (scale {transforms[body].scale:.3f}, median residual "
-               f"{residual:.2f} mm, {converged})")  # fmt: skip
+               f"{found.residual_mm:.2f} mm, {converged})")  # fmt: skip
     if "hyoid" not in transforms:
         transforms["hyoid"] = transforms["jaw"]
         report("  no hyoid mesh: hyoid landmarks follow the mandible's alignment")

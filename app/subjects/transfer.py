@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from typing import NamedTuple
+
 import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
@@ -57,11 +59,25 @@ def fit_similarity(source: np.ndarray, target: np.ndarray) -> Similarity:
     return Similarity(rotation, mu_t - scale * rotation @ mu_s, scale)
 
 
+class Alignment(NamedTuple):
+    """What `align` found: the similarity, the median residual (mm) after ICP, the iterations it took and whether
+    it reached the fixed point (no sampled point moving CONVERGED_MM; False: cut off at MAX_ITERATIONS)."""
+
+    transform: Similarity
+    residual_mm: float
+    iterations: int
+    converged: bool
+
+
 def align(
-    new_mesh: trimesh.Trimesh, reference_mesh: trimesh.Trimesh, start: Similarity | None
-) -> tuple[Similarity, float, int]:
-    """The similarity taking the new mesh onto the reference one, the median residual (mm) after ICP and the
-    iterations it took (MAX_ITERATIONS: it did not converge)."""
+    new_mesh: trimesh.Trimesh,
+    reference_mesh: trimesh.Trimesh,
+    start: Similarity | None,
+    *,
+    max_iterations: int = MAX_ITERATIONS,
+) -> Alignment:
+    """The similarity taking the new mesh onto the reference one, by trimmed ICP run to its fixed point (at most
+    `max_iterations` times), as an Alignment."""
     points, _ = trimesh.sample.sample_surface(new_mesh, SAMPLES, seed=0)
     if start is None:
         ref_size = float(np.linalg.norm(np.ptp(reference_mesh.vertices, axis=0)))
@@ -71,8 +87,8 @@ def align(
     tree = cKDTree(reference_mesh.vertices)
     transform = start
     moved = transform.apply(points)
-    iterations = 0
-    while iterations < MAX_ITERATIONS:
+    iterations, converged = 0, False
+    while iterations < max_iterations:
         iterations += 1
         distance, index = tree.query(moved)
         keep = distance <= max(3.0 * np.median(distance), 1e-9)  # trimmed: ignore parts the reference lacks
@@ -86,6 +102,7 @@ def align(
         shift = float(np.max(np.linalg.norm(new - moved, axis=1)))
         moved = new
         if shift < CONVERGED_MM:
+            converged = True  # on the last allowed iteration too: converged is what the shift says
             break
     distance, _ = tree.query(moved)
-    return transform, float(np.median(distance)), iterations
+    return Alignment(transform, float(np.median(distance)), iterations, converged)

@@ -22,20 +22,28 @@ def _aligned(mesh):
 
 def test_the_alignment_is_a_fixed_point_of_the_trimmed_matching():
     mesh = load_canonical(DYNJAW_MANDIBLE.read_bytes())
-    to_ref, residual, iterations = _aligned(mesh)
-    assert iterations < transfer.MAX_ITERATIONS  # converged, not cut off
+    to_ref, residual, iterations, converged = _aligned(mesh)
+    assert converged and iterations < transfer.MAX_ITERATIONS  # converged, not cut off
     assert 0.0 < residual < 3.0  # mm: the real mandible lies on the procedural one, roughly
-    again, _, more = transfer.align(mesh, procedural_meshes(reference_subject())["jaw"], to_ref)
-    assert more <= 2  # started at its own result, it stops at once
+    again, _, more, still = transfer.align(mesh, procedural_meshes(reference_subject())["jaw"], to_ref)
+    assert still and more <= 2  # started at its own result, it stops at once
     points = mesh.vertices[::50]
     assert np.max(np.linalg.norm(again.apply(points) - to_ref.apply(points), axis=1)) < 1e-4
+
+
+def test_an_alignment_cut_off_at_the_iteration_limit_says_so_and_one_that_converged_on_it_does_not():
+    mesh, reference = load_canonical(DYNJAW_MANDIBLE.read_bytes()), procedural_meshes(reference_subject())["jaw"]
+    needed = transfer.align(mesh, reference, None).iterations
+    on_the_last = transfer.align(mesh, reference, None, max_iterations=needed)
+    assert on_the_last.converged and on_the_last.iterations == needed
+    cut = transfer.align(mesh, reference, None, max_iterations=needed - 1)
+    assert not cut.converged and cut.iterations == needed - 1
 
 
 def test_a_nanometre_of_noise_moves_the_alignment_by_hundredths_of_a_millimetre():
     mesh = load_canonical(DYNJAW_MANDIBLE.read_bytes())
     noisy = mesh.copy()
     noisy.vertices = mesh.vertices + np.random.default_rng(0).normal(0.0, 1e-6, mesh.vertices.shape)
-    a, _, _ = _aligned(mesh)
-    b, _, _ = _aligned(noisy)
+    a, b = _aligned(mesh).transform, _aligned(noisy).transform
     points = mesh.vertices[::50]
     assert np.max(np.linalg.norm(a.apply(points) - b.apply(points), axis=1)) < 0.05  # mm
