@@ -11,7 +11,6 @@ upper incisor's edge is placed relative to the lower incisor, as the reference h
 from __future__ import annotations
 
 from dataclasses import dataclass
-
 from typing import NamedTuple
 
 import numpy as np
