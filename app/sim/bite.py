@@ -26,7 +26,10 @@ the pose the programme found. The reference's right canine → condyle resection
 travel, on the frictionless block. A jaw that keeps both joints but lost every elevator of one side (a
 condyle-bearing graft, `one_sided`) has no scar to take the turn: it bites on a block of friction
 `ONE_SIDED_BITE_FRICTION` (a tooth on a textured transducer; about the least that holds such a molar bite), which
-the result's `friction` states. A bite point no pattern holds even so is None, with the reason.
+the result's `friction` states; so does a whole jaw whose plan removes every elevator of one side. A bite point
+no pattern holds even so is None, with the reason, on any jaw (an edited one can leave a bite that no pattern of
+what is left holds on the frictionless block: an unresected jaw with only the deep masseter and posterior
+temporalis on the right holds 0.5 N on its right molar); the shipped subjects' whole jaws hold all three.
 A bite point on removed bone (its first molar among the teeth without
 contact, or the incisor point on a midline cut) is not bitten on: its force is None, with the reason.
 """
@@ -85,12 +88,13 @@ def held_by_scar(subject: Subject) -> bool:
 
 
 def one_sided(subject: Subject) -> bool:
-    """Whether a resection left the jaw closed from one side with nothing on the other to take its turn about the
-    bite point: every elevator of one side detached while both joints stay on their guides (a condyle-bearing graft).
-    No elevator pattern balances that turn on a frictionless block; such a jaw bites on a block of friction
-    ONE_SIDED_BITE_FRICTION. A jaw whose condyle was resected is held on that side by its scar, whose reaction
-    takes the turn (`held_by_scar`): it bites on the frictionless block, like a whole jaw."""
-    if subject.resection is None or held_by_scar(subject):
+    """Whether the jaw is closed from one side with nothing on the other to take its turn about the bite point:
+    every elevator of one side detached or removed while both joints stay on their guides (a condyle-bearing graft,
+    or a plan that removes the masseter, medial pterygoid and temporalis of one side). No elevator pattern balances
+    that turn on a frictionless block; such a jaw bites on a block of friction ONE_SIDED_BITE_FRICTION. A jaw whose
+    condyle was resected is held on that side by its scar, whose reaction takes the turn (`held_by_scar`): it bites
+    on the frictionless block, like a whole jaw."""
+    if held_by_scar(subject):
         return False
     return any(all(subject.muscle(n).removed for n in ELEVATORS if n.startswith(side[0])) for side in SIDES)
 
@@ -413,11 +417,15 @@ def compute_bite_force(subject: Subject, friction: float | None = None) -> dict:
         model, qpos, axis = bite_model(subject, point)
         try:
             pattern, programme_n, held = optimal_pattern(model, qpos, axis, friction, scar_reaction)
-        except BiteForceError as e:
-            if subject.resection is None:
-                raise  # a whole jaw that cannot hold a bite is a fault, not a clinical finding
+        except BiteForceError as e:  # what the plan did to the jaw (a whole reference jaw holds every bite: tested)
             bites[point] = None
-            where = "on the jaw's one remaining joint" if len(guided) < len(SIDES) else "on the resected jaw"
+            where = (
+                "on the jaw's one remaining joint"
+                if len(guided) < len(SIDES)
+                else "on the resected jaw"
+                if subject.resection is not None
+                else "on this jaw"
+            )
             not_computed[f"{point}_n"] = f"{where}, {e}"
             continue
         sim = _settle(model, held, pattern, axis)

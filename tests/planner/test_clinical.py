@@ -16,6 +16,7 @@ from app.planner.clinical import (
     clinical_block,
     clinical_for,
 )
+from app.sim.bite import ELEVATORS, ONE_SIDED_BITE_FRICTION
 from app.sim.edits import apply_edits, parse_plan
 from app.sim.envelope import SearchSettings, clinical_endpoints, compute_envelope, envelope_for
 from app.sim.reference import reference_subject
@@ -213,6 +214,19 @@ def test_removing_the_right_masseter_weakens_the_right_molar_bite(subject, bite)
     resected = bite_force(edited)
     assert resected["molar_right_n"] < 0.8 * bite["molar_right_n"]
     assert resected["incisor_n"] < bite["incisor_n"]
+
+
+def test_a_plan_that_removes_every_right_elevator_bites_on_the_left_and_says_why_the_rest_is_not_computed(subject):
+    # the whole jaw keeps both joints but nothing closes its right side: like a condyle-bearing graft, it bites on a
+    # block with friction (app.sim.bite.one_sided); what no pattern of the left closers holds is None with the reason
+    right = [n for n in ELEVATORS if n.startswith("r")]
+    assert len(right) == 6
+    out = bite_force(apply_edits(subject, parse_plan({"edits": [{"type": "remove_muscle", "muscles": right}]})))
+    assert out["friction"] == ONE_SIDED_BITE_FRICTION
+    assert out["molar_left_n"] > 50.0 and out["tmj_left_n"] > 0.0
+    for point in ("incisor_n", "molar_right_n"):
+        assert out[point] is None and out["not_computed"][point].startswith("on this jaw, no elevator pattern holds")
+    assert out["within_healthy_range"]["molar_right_n"] is None and out["incisor_to_molar_ratio"] is None
 
 
 def test_bite_force_is_deterministic(subject):
