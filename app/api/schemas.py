@@ -760,6 +760,7 @@ class TrainingLimits(BaseModel):
     max_minutes: float
     reward_weights: list[str]
     max_reward_weight: float
+    suggested_total_steps: int = Field(description="the retrain budget suggested for a plan (env steps)")
 
 
 class CatalogDefectClass(BaseModel):

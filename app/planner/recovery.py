@@ -23,6 +23,14 @@ from app.sim.edits import Edit
 FROM_SCRATCH_EDITS = frozenset({"resect_mandible"})
 
 
+#: The retrain budget suggested for a plan (env steps; the browser's default): ~11.9k updates with the shipped recipe,
+#: a warm start from the baseline brain well past its critic warm-up, one seed in about 8 minutes on an idle core (its
+#: forty protocol evaluations included). What it regains per edit is what benchmarks/recovery.py measures (at 20k
+#: steps the released actor had not yet recovered from its first drift; a bone plan's brain from scratch at this
+#: budget beats every warm start, at the baseline's 1.06M it gets ~0.2 mm further).
+DEFAULT_RETRAIN_STEPS = 100_000
+
+
 def warm_starts(edits: Sequence[Edit]) -> bool:
     """Whether a retrain of this plan starts from the healthy brain when the request leaves it open: yes unless an
     edit is one of FROM_SCRATCH_EDITS."""

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from app.planner.protocol import run_protocol
+from app.planner.recovery import DEFAULT_RETRAIN_STEPS  # noqa: F401  (the suggested budget, defined there)
 from app.rl import checkpoint as checkpoints
 from app.rl.errors import TrainingError
 from app.rl.policy import Policy
@@ -69,11 +70,6 @@ RECIPES: dict[str, Callable[..., SACConfig]] = {
 }
 #: Deprecated names still accepted (older jobs and brain cards carry them): alias -> recipe.
 DEPRECATED_RECIPES: dict[str, str] = {"explore": "shipped", "quick": "reset"}
-#: The retrain budget suggested for a plan (env steps): ~11.9k updates with the shipped recipe, a warm start from
-#: the baseline brain well past its critic warm-up, one seed in about 8 minutes on an idle core (its forty protocol
-#: evaluations included). What it regains per edit is what benchmarks/recovery.py measures (at 20k steps the
-#: released actor had not yet recovered from its first drift).
-DEFAULT_RETRAIN_STEPS = 100_000
 #: Protocol evaluations over a step budget when the caller does not say how often (the recovery curve's points, and
 #: the candidates the adapted brain is chosen from), at least CURVE_MIN_SPACING_STEPS env steps apart: a default
 #: retrain is evaluated every 2,500 env steps (~3 s each on an idle core, ~2 minutes in all). The shipped baseline

@@ -1,6 +1,7 @@
 """The facts the browser shows, from their one source each: the 24 muscles (app.sim.anatomy), the compared
 metrics with units and clinical direction (app.planner.plans), the limits of a training request
-(app.jobs.kinds.training) and the level of the comparisons' statistics. GET /api/v1/catalog serves it."""
+(app.jobs.kinds.training) with the budget suggested for a retrain (app.planner.recovery), and the level of the
+comparisons' statistics. GET /api/v1/catalog serves it."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import functools
 
 from app.jobs.kinds.training import MAX_MINUTES, MAX_REWARD_WEIGHT, MAX_SEEDS, MAX_TOTAL_STEPS, REWARD_WEIGHT_NAMES
 from app.planner.plans import METRICS, MIN_SEEDS_FOR_TEST, SIGNIFICANCE_LEVEL, STATISTICS_RULE
+from app.planner.recovery import DEFAULT_RETRAIN_STEPS
 from app.sim.anatomy import BILATERAL_PAIRS, MUSCLE_GROUPS, MUSCLE_NAMES, muscle_description
 from app.sim.resection import DEFECT_CLASSES, FROM_POSITIONS, RECONSTRUCTIONS, TO_POSITIONS
 from app.sim.resection import SIDES as RESECTION_SIDES
@@ -39,6 +41,7 @@ def catalog() -> dict:
             "max_minutes": MAX_MINUTES,
             "reward_weights": list(REWARD_WEIGHT_NAMES),
             "max_reward_weight": MAX_REWARD_WEIGHT,
+            "suggested_total_steps": DEFAULT_RETRAIN_STEPS,
         },
         # the resect_mandible edit's values, and the defect classes that map onto one side's (from, to)
         "resection": {

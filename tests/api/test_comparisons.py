@@ -11,6 +11,7 @@ import io
 import pytest
 from scipy import stats
 
+from app.planner.recovery import DEFAULT_RETRAIN_STEPS
 from app.services.comparisons import CSV_COLUMNS
 from app.sim.anatomy import MUSCLE_NAMES
 from tests.api.helpers import finish_next_training_job
@@ -108,6 +109,7 @@ def test_the_catalog_serves_muscles_metrics_and_limits_from_their_sources(client
     assert metrics["mean_tension_n"]["only_with"] == "mean_error_mm"
     limits = catalog["training_limits"]
     assert limits["max_seeds"] == 20 and limits["max_total_steps"] == 50_000_000
+    assert limits["suggested_total_steps"] == DEFAULT_RETRAIN_STEPS  # the plan page's default budget
     schema = client.get("/api/v1/openapi.json").json()["components"]["schemas"]["TrainingRequest"]["properties"]
     assert schema["seeds"]["maxItems"] == limits["max_seeds"]  # the request body and the catalog: one limit
     assert client.get("/api/v1/catalog", headers={"If-None-Match": r.headers["etag"]}).status_code == 304

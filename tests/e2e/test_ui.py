@@ -15,6 +15,7 @@ import httpx
 import pytest
 from playwright.sync_api import expect
 
+from app.planner.recovery import DEFAULT_RETRAIN_STEPS
 from app.planner.training import RECIPES
 from app.rl.train import minimum_steps
 from app.sim.envelope import _shipped_reference_path
@@ -188,6 +189,7 @@ def test_surgeon_plans_an_edit_retrains_and_compares_with_the_baseline(page, liv
 
     # a tiny retrain per seed; each bar follows its job over SSE until it is full; a muscle plan warm-starts
     expect(page.locator("#train-start option").first).to_have_text("as the plan suggests: the subject's baseline brain")
+    expect(page.locator("#train-budget")).to_have_value(str(DEFAULT_RETRAIN_STEPS))  # the suggested budget
     page.fill("#train-seeds", ", ".join(map(str, SEEDS)))
     page.select_option("#train-budget-kind", "total_steps")
     page.fill("#train-budget", str(TINY_STEPS))

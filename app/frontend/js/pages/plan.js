@@ -2,7 +2,7 @@
 // the edited envelope, retraining (seeds, budget, live progress, cancel), its results (day 0 and adapted per
 // seed, the recovery curve), versions and diffs.
 import { api } from "../api.js";
-import { evaluationsTable } from "../metrics.js";
+import { CATALOG, evaluationsTable } from "../metrics.js";
 import { loadRecovery } from "../recovery.js";
 import { busy, clear, h, leavePage, link, message, section, setTitle, when } from "../ui.js";
 import { editsEditor } from "./edits.js";
@@ -145,7 +145,7 @@ export async function planPage(view, { args: [id], params }) {
   // three seeds by default: the fewest from which a comparison can tell an effect from seed noise
   const seeds = h("input", { id: "train-seeds", value: "0, 1, 2", inputmode: "numeric", "aria-describedby": "train-seeds-help" });
   const budgetKind = h("select", { id: "train-budget-kind" }, h("option", { value: "total_steps" }, "environment steps"), h("option", { value: "minutes" }, "minutes"));
-  const budget = h("input", { id: "train-budget", type: "number", value: 20000, min: 1, step: "any" });
+  const budget = h("input", { id: "train-budget", type: "number", value: CATALOG.training_limits.suggested_total_steps, min: 1, step: "any" });
   // where training starts: the plan's default (the server's rule: a bone plan from scratch) unless chosen
   const planDefault = plan.retrain_warm_starts ? "the subject's baseline brain" : "from scratch (the plan resects bone)";
   const start = h("select", { id: "train-start", "aria-describedby": "train-start-help" },
