@@ -23,6 +23,7 @@ every `Subject.model_hash`, so a change of the physics built changes every model
 
 from __future__ import annotations
 
+import copy
 import functools
 import hashlib
 import itertools
@@ -437,8 +438,10 @@ def _compiled(subject_json: str) -> mujoco.MjModel:
 
 
 def build_model(subject: Subject) -> mujoco.MjModel:
-    """The compiled physics model (no visual meshes), cached by the subject's canonical JSON."""
-    return _compiled(subject.to_json())
+    """The compiled physics model (no visual meshes), compiled once per subject's canonical JSON; each call gets
+    its own copy (a quarter of a millisecond), so what one caller changes in it (the importer's stand-still check
+    turns gravity off) never reaches another simulation of the same subject in the process."""
+    return copy.copy(_compiled(subject.to_json()))
 
 
 def export_mjcf(subject: Subject, out_dir: Path, meshes: dict | None = None) -> Path:

@@ -215,3 +215,15 @@ def test_an_envelope_outside_a_healthy_adults_range_is_warned_about_naming_the_m
     assert len(warnings) == 2
     assert "opening drop is 14.0 mm (end point MO), outside a healthy adult's 20–50 mm" in warnings[0]
     assert "laterotrusion left is 17.5 mm" in warnings[1]
+
+
+def test_the_stand_still_check_leaves_the_physics_of_the_same_subject_elsewhere_in_the_process_alone():
+    # it turns gravity off in its model; a model shared through the compile cache once carried that into every
+    # later simulation of the subject in the process (an envelope or a protocol after an import)
+    from app.sim.build import build_model
+    from app.subjects.importer import check_stands_still
+
+    subject = reference_subject()
+    check_stands_still(subject)
+    assert list(build_model(subject).opt.gravity) == [0.0, 0.0, -9.81]
+    assert build_model(subject) is not build_model(subject)
