@@ -144,11 +144,9 @@ def test_bad_options_are_refused_naming_the_option(reference_files, option, valu
 DYNJAW = Path(__file__).parents[2] / "app" / "sim" / "subjects" / "dynjaw"
 
 
-# The landmarks the reference fills in (teeth, capsules) come from an ICP alignment. The shipped dynjaw subject
-# was imported before that alignment ran to convergence (app.subjects.transfer: it stopped on a plateau of the
-# median residual, where rounding decided the iteration); a converged import puts them up to 0.76 mm from the
-# shipped ones, and two CPUs' converged imports agree to 0.01 mm.
-FILLED_TOLERANCE_MM = 1.0
+# The landmarks the reference fills in (teeth, capsules) come from an ICP alignment run to its fixed point
+# (app.subjects.transfer): two CPUs whose numpy takes other SIMD paths agree to about 0.01 mm, not to the last bit.
+FILLED_TOLERANCE_MM = 0.05
 
 
 def test_the_dynjaw_meshes_and_amira_landmarks_import_as_the_shipped_subject():
@@ -157,7 +155,7 @@ def test_the_dynjaw_meshes_and_amira_landmarks_import_as_the_shipped_subject():
                               hyoid=DYNJAW / "hyoid.stl", landmarks=DYNJAW / "landmarks", from_reference=True,
                               report=lines.append)  # fmt: skip
 
-    # the shipped subject is this import: what the files give exactly, what the reference fills in near enough
+    # the shipped subject is this import: what the files give exactly, what the reference fills in to rounding
     shipped = shipped_subject("dynjaw")
     ours, theirs = json.loads(prepared.subject.to_json()), json.loads(shipped.to_json())
     for filled_fields in ("lower_contacts_mm", "capsules"):
