@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from app.api import schemas
-from app.planner.recovery import warm_starts
+from app.services.plans import retrain_warm_starts
 from app.sim.edits import describe_edit, parse_plan
 from app.store import models
 
@@ -47,14 +47,13 @@ def subject_out(row: models.SubjectRow) -> schemas.SubjectOut:
 
 
 def plan_out(plan: models.Plan, frozen: bool | None = None) -> schemas.PlanOut:
-    edits = parse_plan(plan.edits)
     return schemas.PlanOut(
         id=plan.id,
         subject_id=plan.subject_id,
         name=plan.name,
         notes=plan.notes,
         edits=plan.edits,
-        descriptions=[describe_edit(e) for e in edits],
+        descriptions=[describe_edit(e) for e in parse_plan(plan.edits)],
         model_hash=plan.model_hash,
         parent_id=plan.parent_id,
         lineage_id=plan.lineage_id,
@@ -64,7 +63,7 @@ def plan_out(plan: models.Plan, frozen: bool | None = None) -> schemas.PlanOut:
         revision=plan.revision,
         archived_at=plan.archived_at,
         frozen=frozen,
-        retrain_warm_starts=warm_starts(edits),
+        retrain_warm_starts=retrain_warm_starts(plan),
         created_at=plan.created_at,
         updated_at=plan.updated_at,
     )

@@ -16,6 +16,7 @@ import zipfile
 from sqlalchemy import exists, func, or_, select
 from sqlalchemy.orm import Session
 
+from app.planner.recovery import warm_starts
 from app.sim.build import build_mjcf
 from app.sim.edits import EditError, apply_edits, parse_edit, parse_plan, plan_to_dict
 from app.store import audit, files, results
@@ -317,3 +318,9 @@ def default_baseline(session: Session, actor: Actor, subject_id: int) -> Plan | 
         .order_by(Plan.id.desc())
     )  # fmt: skip
     return next((plan for plan in candidates if not plan.edits), None)
+
+
+def retrain_warm_starts(plan: Plan) -> bool:
+    """Where a training job of this plan starts when its request leaves warm_start out: True from the subject's
+    baseline brain, False from scratch (app.planner.recovery.warm_starts)."""
+    return warm_starts(parse_plan(plan.edits))
