@@ -128,6 +128,14 @@ def test_train_refuses_a_budget_too_small_to_update_the_brain_and_says_the_minim
     assert not (tmp_path / "x.pt").exists()
 
 
+def test_train_refuses_a_day0_brain_that_is_not_there_before_training(tmp_path):
+    missing = tmp_path / "nowhere.pt"
+    out = posselt("train", "--steps", "6000", "--day0-from", str(missing), "--out", str(tmp_path / "x.pt"))
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert f"day0_from: no policy file at {missing}" in out.stderr
+    assert not (tmp_path / "x.pt").exists()
+
+
 def test_train_json_gives_day0_adapted_and_the_recovery_curve(tmp_path):
     """The scripting contract: one JSON object on stdout, day0 and adapted each exactly what `posselt evaluate
     --json` prints for that brain, progress on stderr."""
