@@ -140,7 +140,8 @@ def table(rows: list[dict], rooms: dict[str, float | None]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from app.planner.training import BASELINE_CARD, DEFAULT_RETRAIN_STEPS
+    from app.planner.recovery import DEFAULT_RETRAIN_STEPS
+    from app.planner.training import BASELINE_CARD
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     budget = ap.add_mutually_exclusive_group()

@@ -1,7 +1,8 @@
 """Training a brain for a plan: SAC (app/rl) on the edited jaw, selected by the protocol (app/planner/protocol).
 
-The CLI (`posselt train`) and the job queue call the same `train_plan`. A retrain on an edited jaw starts from
-the subject's baseline brain by default: a post-operative brain adapts, it is not reborn.
+The CLI (`posselt train`) and the job queue call the same `train_plan`. The job queue starts a retrain on an edited
+jaw from the subject's baseline brain (a post-operative brain adapts, it is not reborn) unless the plan resects
+bone; `train_plan` itself starts where `init_from` says.
 
 Every retrain yields, per seed, *day 0* (the brain the patient has when the jaw changes — the warm start's
 source, the `day0_from` brain of a retrain from scratch, or the untrained brain without either — measured by the
@@ -28,7 +29,6 @@ from typing import Any
 import numpy as np
 
 from app.planner.protocol import run_protocol
-from app.planner.recovery import DEFAULT_RETRAIN_STEPS  # noqa: F401  (the suggested budget, defined there)
 from app.rl import checkpoint as checkpoints
 from app.rl.errors import TrainingError
 from app.rl.policy import Policy

@@ -231,6 +231,7 @@ def test_a_plan_that_removes_every_right_elevator_bites_on_the_left_and_says_why
 
 def test_bite_force_is_deterministic(subject):
     a, b = bite_force(subject), bite_force(subject)
+    assert "not_computed" not in a  # computed afresh, the whole reference jaw holds all three bites
     a.pop("seconds"), b.pop("seconds")
     assert a == b
 
